@@ -1,0 +1,240 @@
+"""Frozen, validated configuration of the NMPC (defaults: the paper's, SPEC section 4)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigError
+from .obstacle import Obstacle, ObstacleCost, ObstacleForm, obstacles_from_list
+
+InfeasiblePolicy = Literal["soften", "fallback", "drop"]
+InputCostAbout = Literal["zero", "reference"]
+RowEvaluation = Literal["predicted", "measured"]
+
+
+def _diag(name: str, value: Sequence[float], n: int, strictly_positive: bool) -> tuple[float, ...]:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(name, value, f"give {n} numbers (the diagonal)") from None
+    if arr.ndim == 2 and arr.shape == (n, n):
+        if np.any(arr - np.diag(np.diag(arr))):
+            raise ConfigError(name, "full matrix", f"only diagonal weights are supported; give {n} numbers")
+        arr = np.diag(arr)
+    if arr.shape != (n,):
+        raise ConfigError(name, f"shape {arr.shape}", f"give exactly {n} numbers (the diagonal), shape ({n},)")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(name, value, "every weight must be finite")
+    if strictly_positive and np.any(arr <= 0):
+        raise ConfigError(name, value, "every weight must be > 0")
+    if np.any(arr < 0):
+        raise ConfigError(name, value, "weights must be >= 0 (the cost must be convex)")
+    return tuple(float(v) for v in arr)
+
+
+def _positive(name: str, value: float, allow_zero: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(name, value, "give a number")
+    v = float(value)
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise ConfigError(name, value, "must be a finite number " + (">= 0" if allow_zero else "> 0"))
+    return v
+
+
+@dataclass(frozen=True)
+class OsqpSettings:
+    """OSQP settings used by the controllers (deterministic, bounded).
+
+    ``time_limit_s`` caps one QP solve (0 disables the cap); ``max_iter`` caps ADMM
+    iterations. ``check_termination`` is the interval (in iterations) of the
+    convergence check.
+    """
+
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    max_iter: int = 400
+    time_limit_s: float = 0.02
+    rho: float = 0.1
+    sigma: float = 1e-6
+    alpha: float = 1.6
+    adaptive_rho: bool = True
+    adaptive_rho_interval: int = 0
+    check_termination: int = 5
+    polishing: bool = False
+    scaling: int = 10
+
+    def __post_init__(self) -> None:
+        for name in ("eps_abs", "eps_rel"):
+            _positive(f"osqp.{name}", getattr(self, name))
+        _positive("osqp.time_limit_s", self.time_limit_s, allow_zero=True)
+        _positive("osqp.rho", self.rho)
+        _positive("osqp.sigma", self.sigma)
+        if not (0.0 < self.alpha < 2.0):
+            raise ConfigError("osqp.alpha", self.alpha, "the relaxation must lie in (0, 2)")
+        for name in ("max_iter", "check_termination", "scaling", "adaptive_rho_interval"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (name == "max_iter" and v < 1):
+                raise ConfigError(f"osqp.{name}", v, "give a whole number" + (" >= 1" if name == "max_iter" else " >= 0"))
+
+    def as_osqp_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for ``osqp.OSQP.setup``."""
+        return {
+            "eps_abs": self.eps_abs,
+            "eps_rel": self.eps_rel,
+            "max_iter": self.max_iter,
+            "time_limit": self.time_limit_s if self.time_limit_s > 0 else 1e10,
+            "rho": self.rho,
+            "sigma": self.sigma,
+            "alpha": self.alpha,
+            "adaptive_rho": self.adaptive_rho,
+            "adaptive_rho_interval": self.adaptive_rho_interval,
+            "check_termination": self.check_termination,
+            "polishing": self.polishing,
+            "scaling": self.scaling,
+            "warm_starting": True,
+            "verbose": False,
+        }
+
+
+@dataclass(frozen=True)
+class NmpcConfig:
+    """Problem P(x(t_k)) of SPEC section 4 and how it is solved (section 5).
+
+    Attributes:
+        horizon: number of shooting intervals N (>= 1).
+        dt_s: sample period delta, s.
+        q_diag: state weight Q on ``[x, y, z, psi, u, v, w, r]``.
+        r_diag: input weight R.
+        terminal_q_diag: terminal weight (None: Q, as in the paper).
+        input_cost_about: ``"zero"`` weights ``u`` (paper); ``"reference"`` weights
+            ``u - u_ff`` with the reference's feed-forward input.
+        u_max: input box ``|u_i|_inf <= u_max`` (normalized).
+        alpha1, alpha2: LBSC gains of (C3) and (C10).
+        stability_constraint: add the Lyapunov row (1d) on ``u_0``.
+        stability_row: where the row's coefficients on ``u_0`` are evaluated. ``"measured"``:
+            at the measured state, in feedback (exact row; the KKT matrix is refactorized in
+            the feedback phase). ``"predicted"``: at the predicted state, in preparation; the
+            feedback phase corrects the right-hand side to first order,
+            ``a(x^) u0 <= b(x) - (a(x) - a(x^)) u0^``, so only vectors change (no
+            refactorization at feedback). Either way the applied ``u_0`` is projected onto
+            the exact row at the measured state, so (1d) holds whenever it is feasible.
+        infeasible_policy: what to do when the row is infeasible inside the box:
+            ``"soften"`` (slack with ``slack_penalty``), ``"fallback"`` (apply saturated
+            h(x) without solving) or ``"drop"`` (solve without the row).
+        slack_penalty: linear penalty on the row's violation when softened.
+        obstacle_cost: add J_obs for ``obstacles`` to the stage costs 0..N-1.
+        obstacles: obstacle list (centres and safety radii r_s).
+        obstacle_weight, obstacle_steepness_per_m, obstacle_form: lambda, k, form.
+        model_substeps: RK4 steps per sample in the prediction model.
+        osqp: solver settings.
+    """
+
+    horizon: int = 7
+    dt_s: float = 0.1
+    q_diag: tuple[float, ...] = (1e3, 1e3, 1e3, 10.0, 10.0, 10.0, 10.0, 10.0)
+    r_diag: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+    terminal_q_diag: tuple[float, ...] | None = None
+    input_cost_about: InputCostAbout = "zero"
+    u_max: float = 1.0
+    alpha1: float = 0.45
+    alpha2: float = 1.0
+    stability_constraint: bool = True
+    stability_row: RowEvaluation = "predicted"
+    infeasible_policy: InfeasiblePolicy = "soften"
+    slack_penalty: float = 1e4
+    obstacle_cost: bool = True
+    obstacles: tuple[Obstacle, ...] = ()
+    obstacle_weight: float = 2000.0
+    obstacle_steepness_per_m: float = 5.0
+    obstacle_form: ObstacleForm = "logistic"
+    model_substeps: int = 1
+    osqp: OsqpSettings = field(default_factory=OsqpSettings)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
+            raise ConfigError("horizon", self.horizon, "the horizon N must be a whole number >= 1")
+        if self.horizon > 500:
+            raise ConfigError("horizon", self.horizon, "N > 500 is not supported; use a longer dt_s")
+        _positive("dt_s", self.dt_s)
+        object.__setattr__(self, "q_diag", _diag("q_diag", self.q_diag, 8, False))
+        object.__setattr__(self, "r_diag", _diag("r_diag", self.r_diag, 4, True))
+        if self.terminal_q_diag is not None:
+            object.__setattr__(self, "terminal_q_diag", _diag("terminal_q_diag", self.terminal_q_diag, 8, False))
+        if self.input_cost_about not in ("zero", "reference"):
+            raise ConfigError("input_cost_about", self.input_cost_about, "use 'zero' or 'reference'")
+        _positive("u_max", self.u_max)
+        _positive("alpha1", self.alpha1)
+        _positive("alpha2", self.alpha2)
+        if self.stability_row not in ("predicted", "measured"):
+            raise ConfigError("stability_row", self.stability_row, "use 'predicted' or 'measured'")
+        if self.infeasible_policy not in ("soften", "fallback", "drop"):
+            raise ConfigError("infeasible_policy", self.infeasible_policy,
+                              "use 'soften', 'fallback' or 'drop'")
+        _positive("slack_penalty", self.slack_penalty)
+        for name in ("stability_constraint", "obstacle_cost"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(name, getattr(self, name), "give true or false")
+        object.__setattr__(self, "obstacles", obstacles_from_list(self.obstacles))
+        if not isinstance(self.model_substeps, int) or not 1 <= self.model_substeps <= 20:
+            raise ConfigError("model_substeps", self.model_substeps, "give a whole number in 1..20")
+        if not isinstance(self.osqp, OsqpSettings):
+            raise ConfigError("osqp", self.osqp, "give an OsqpSettings")
+        # validate the obstacle parameters eagerly
+        self.obstacle_model()
+
+    # -- derived ------------------------------------------------------------------------
+    @property
+    def q(self) -> NDArray[np.float64]:
+        """Q diagonal as an array."""
+        return np.asarray(self.q_diag)
+
+    @property
+    def r(self) -> NDArray[np.float64]:
+        """R diagonal as an array."""
+        return np.asarray(self.r_diag)
+
+    @property
+    def q_terminal(self) -> NDArray[np.float64]:
+        """Terminal weight diagonal (Q unless set)."""
+        return np.asarray(self.terminal_q_diag if self.terminal_q_diag is not None else self.q_diag)
+
+    @property
+    def uses_obstacles(self) -> bool:
+        """True when the obstacle cost is on and there is at least one obstacle."""
+        return self.obstacle_cost and len(self.obstacles) > 0
+
+    def obstacle_model(self) -> ObstacleCost:
+        """The obstacle cost object for these settings."""
+        return ObstacleCost(self.obstacles, self.obstacle_weight, self.obstacle_steepness_per_m,
+                            self.obstacle_form)
+
+    def with_(self, **changes: Any) -> NmpcConfig:
+        """Copy with ``changes`` applied (validated)."""
+        return replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, table: Mapping[str, Any]) -> NmpcConfig:
+        """Build from a dict (e.g. a TOML table); unknown keys raise ConfigError."""
+        names = {f.name for f in fields(cls)}
+        kwargs: dict[str, Any] = {}
+        for key, value in table.items():
+            if key not in names:
+                raise ConfigError(key, value, f"unknown controller setting; allowed: {', '.join(sorted(names))}")
+            kwargs[key] = value
+        if "osqp" in kwargs and isinstance(kwargs["osqp"], Mapping):
+            onames = {f.name for f in fields(OsqpSettings)}
+            for key in kwargs["osqp"]:
+                if key not in onames:
+                    raise ConfigError(f"osqp.{key}", kwargs["osqp"][key],
+                                      f"unknown OSQP setting; allowed: {', '.join(sorted(onames))}")
+            kwargs["osqp"] = OsqpSettings(**kwargs["osqp"])
+        for key in ("q_diag", "r_diag", "terminal_q_diag"):
+            if key in kwargs and isinstance(kwargs[key], list):
+                kwargs[key] = tuple(kwargs[key])
+        return cls(**kwargs)

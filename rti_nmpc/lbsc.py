@@ -1,0 +1,66 @@
+"""The Lyapunov-based backstepping controller (LBSC), the paper's baseline (Appendix C).
+
+``u = sat(h(x))`` with h of (C9), clipped to the input box; ``StepResult.stability``
+reports V and V_dot, and the result says whether the command saturated.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import lyapunov
+from .config import NmpcConfig
+from .reference import Reference
+from .result import Fallback, StabilityInfo, Status, StepResult, Timing
+from .vehicle import Vehicle
+
+Array = NDArray[np.float64]
+
+
+class LbscController:
+    """Saturated LBSC ``u = clip(h(x), -u_max, u_max)`` with the same ``step`` contract.
+
+    Uses ``config.alpha1``, ``config.alpha2`` and ``config.u_max`` of an :class:`NmpcConfig`.
+    """
+
+    def __init__(self, vehicle: Vehicle, reference: Reference, config: NmpcConfig | None = None) -> None:
+        self.vehicle = vehicle
+        self.reference = reference
+        self.config = config if config is not None else NmpcConfig()
+        self._s = vehicle.s_diag
+        self._f = vehicle.f_diag
+        self._last_psi: float | None = None
+        self.saturated_steps = 0
+        self.steps = 0
+
+    def reset(self) -> None:
+        """Forget the yaw continuity hint and the counters."""
+        self._last_psi = None
+        self.saturated_steps = self.steps = 0
+
+    def step(self, x: Array, t: float) -> StepResult:
+        """Saturated h(x) at the measured state ``x`` (8,) and time ``t`` (s)."""
+        t0 = time.perf_counter()
+        cfg = self.config
+        xa = np.asarray(x, dtype=float)
+        if xa.shape != (8,) or not np.all(np.isfinite(xa)):
+            dt = time.perf_counter() - t0
+            stab = StabilityInfo(False, False, False, False, False, math.nan, math.nan, math.nan)
+            return StepResult(np.zeros(4), Status.INVALID_MEASUREMENT, Fallback.INVALID_MEASUREMENT,
+                              None, None, 0, 0, Timing(0.0, dt, dt), stab, t)
+        ref = self.reference.sample(np.array([t]), psi_hint=float(xa[3]))
+        lt = lyapunov.terms(xa, ref.state[0, :4].copy(), ref.eta_dot[0], ref.eta_ddot[0],
+                            self._s, self._f, cfg.alpha1, cfg.alpha2)
+        u = np.clip(lt.h, -cfg.u_max, cfg.u_max)
+        saturated = bool(np.any(np.abs(lt.h) > cfg.u_max))
+        self.steps += 1
+        self.saturated_steps += int(saturated)
+        vd = lyapunov.vdot(xa, u, lt, self._s, self._f, cfg.alpha1, cfg.alpha2)
+        vd_l = -cfg.alpha1 * float(lt.z1 @ lt.z1) - cfg.alpha2 * float(lt.z2 @ lt.z2)
+        dt = time.perf_counter() - t0
+        stab = StabilityInfo(False, not saturated, False, False, False, lt.value, vd, vd_l)
+        return StepResult(u, Status.LBSC, Fallback.NONE, None, None, 0, 0, Timing(0.0, dt, dt), stab, t)

@@ -1,0 +1,420 @@
+"""Shared machinery of the QP-based controllers: the optimal-control problem P(x(t_k))
+(SPEC section 4) on a :class:`~rti_nmpc.qp.ShootingQp`, linearized along a guess.
+
+The guess (``X`` (N+1, 8), ``U`` (N, 4)) is the previous solution, shifted; the
+QP is written in absolute variables with the dynamics linearized along it:
+``x_{i+1} = A_i x_i + B_i u_i + c_i``, ``c_i = f_d(xbar_i, ubar_i) - A_i xbar_i - B_i ubar_i``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import lyapunov
+from .config import NmpcConfig
+from .model import NU, NX, StructuredRk4, rk4, rk4_with_jacobians
+from .qp import INF, QpSolution, ShootingQp
+from .reference import Reference, ReferenceSamples
+from .result import Fallback, StabilityInfo, Status, StepResult, Timing, status_from_osqp
+from .vehicle import Vehicle
+
+Array = NDArray[np.float64]
+TWO_PI = 2.0 * math.pi
+
+
+def structural_patterns(vehicle: Vehicle, config: NmpcConfig) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Structural non-zeros of the RK4 Jacobians ``A_i`` and ``B_i`` (union over random points)."""
+    rng = np.random.default_rng(12345)
+    x = rng.normal(size=(16, NX)) * 2.0
+    u = rng.uniform(-1, 1, size=(16, NU))
+    _, a, b = rk4_with_jacobians(x, u, config.dt_s, vehicle.s_diag, vehicle.f_diag, config.model_substeps)
+    return np.any(np.abs(a) > 0, axis=0), np.any(np.abs(b) > 0, axis=0)
+
+
+@dataclass(slots=True)
+class SolveOutcome:
+    """What one QP solve at the measured state produced (internal)."""
+
+    status: Status
+    fallback: Fallback
+    solution: QpSolution | None
+    a: Array
+    b: float
+    feasible: bool
+    softened: bool
+    v: float
+    h: Array
+    vdot_lbsc: float
+
+
+class ShootingController:
+    """Base of :class:`RtiController` and :class:`SqpController` (not used directly)."""
+
+    def __init__(self, vehicle: Vehicle, reference: Reference, config: NmpcConfig | None = None) -> None:
+        self.vehicle = vehicle
+        self.reference = reference
+        self.config = config if config is not None else NmpcConfig()
+        cfg = self.config
+        n_ = cfg.horizon
+        self.n_stages = n_
+        self._s = vehicle.s_diag
+        self._f = vehicle.f_diag
+        self._dt = cfg.dt_s
+        self._obstacles = cfg.obstacle_model() if cfg.uses_obstacles else None
+        a_pat, b_pat = structural_patterns(vehicle, cfg)
+        obs_stages = np.arange(n_) if self._obstacles is not None else np.zeros(0, dtype=np.int64)
+        self.qp = ShootingQp(n_, a_pat, b_pat, obs_stages, self._qp_settings())
+        qp = self.qp
+        self._model = StructuredRk4(cfg.dt_s, self._s, self._f, cfg.model_substeps)
+        self._z = np.zeros((n_, NX + NU))  # [xbar_i, ubar_i] rows for the linearization
+        # constant rows (z..r) of A_i, B_i are written once; rows x, y are refilled
+        const_a = np.broadcast_to(self._model.lin[:, :NX], (n_, 6, NX))
+        const_b = np.broadcast_to(self._model.lin[:, NX:], (n_, 6, NU))
+        a_full = np.zeros((n_, NX, NX))
+        b_full = np.zeros((n_, NX, NU))
+        a_full[:, 2:] = const_a
+        b_full[:, 2:] = const_b
+        qp.set_dynamics(a_full, b_full)
+        ar, ac = qp.a_rows, qp.a_cols
+        br, bc = qp.b_rows, qp.b_cols
+        sel_a = ar < 2
+        sel_b = br < 2
+        na, nb = ar.size, br.size
+        pos_a = qp.a_pos_dyn_a.reshape(n_, na)
+        pos_b = qp.a_pos_dyn_b.reshape(n_, nb)
+        # varying entries: (stage, row in {0,1}, column in [x u]) -> position in A.data
+        self._var_pos = np.concatenate([pos_a[:, sel_a], pos_b[:, sel_b]], axis=1)
+        self._var_row = np.concatenate([ar[sel_a], br[sel_b]])
+        self._var_col = np.concatenate([ac[sel_a], NX + bc[sel_b]])
+        # flat index into the (12, 2N) Jacobian block [jx | jy] that StructuredRk4.step returns
+        stage_idx = np.arange(n_)[:, None]
+        self._var_flat = (self._var_col[None, :] * (2 * n_) + self._var_row[None, :] * n_ + stage_idx)
+        self._var_buf = np.zeros(self._var_flat.shape)
+        r0 = NX  # first dynamics row
+        self._lo_cx = qp.lo[r0: r0 + NX * n_: NX]
+        self._hi_cx = qp.hi[r0: r0 + NX * n_: NX]
+        self._lo_cy = qp.lo[r0 + 1: r0 + NX * n_: NX]
+        self._hi_cy = qp.hi[r0 + 1: r0 + NX * n_: NX]
+        self._idx_x = qp.ix[:, None] + np.arange(NX)
+        self._idx_u = qp.iu[:, None] + np.arange(NU)
+        self._idx_u0 = self._idx_u[0]
+        self._stage_times = cfg.dt_s * np.arange(n_ + 1)
+        # constant parts of the QP
+        self._p_diag = np.concatenate([np.tile(np.concatenate([2 * cfg.q, 2 * cfg.r]), n_), 2 * cfg.q_terminal])
+        qp.set_p_diag(self._p_diag)
+        qp.lo[qp.row_box[:, None] + np.arange(NU)] = -cfg.u_max
+        qp.hi[qp.row_box[:, None] + np.arange(NU)] = cfg.u_max
+        qp.lo[qp.row_stab], qp.hi[qp.row_stab] = -INF, INF
+        qp.lo[qp.row_slack], qp.hi[qp.row_slack] = 0.0, 0.0
+        qp.q[qp.slack] = cfg.slack_penalty
+        self._row_dyn = (qp.row_dyn[:, None] + np.arange(NX)).ravel()
+        self._qx_w = np.vstack([np.tile(cfg.q, (n_, 1)), cfg.q_terminal])  # (N+1, 8)
+        self._qx2 = -2.0 * self._qx_w
+        # dual shift map (x0 <- first dynamics block, dynamics/box blocks one stage earlier)
+        m = qp.m
+        perm = np.arange(m)
+        perm[:NX] = qp.row_dyn[0] + np.arange(NX)
+        if n_ > 1:
+            perm[qp.row_dyn[0]: qp.row_dyn[-1]] = np.arange(qp.row_dyn[1], qp.row_dyn[-1] + NX)
+            perm[qp.row_box[0]: qp.row_box[-1]] = np.arange(qp.row_box[1], qp.row_box[-1] + NU)
+        self._y_shift = perm
+        # guess and state
+        self.X = np.zeros((n_ + 1, NX))
+        self.U = np.zeros((n_, NU))
+        self.y: Array | None = None
+        self.initialized = False
+        self._t_solution = math.nan
+        self._ref: ReferenceSamples | None = None
+        self._u_ref = np.zeros((n_, NU))
+        self._cache: ReferenceSamples | None = None
+        self._tail_pending = False
+        self._a_hat = np.zeros(NU)
+        self._a_hat_scale = 0.0
+        self._u0_hat = np.zeros(NU)
+        self._cache_len = 256
+
+    # -- views into the QP vectors (stage-major layout, 12 entries a stage) -------------------------
+    def _stage_view(self, vec: Array) -> Array:
+        return vec[: (NX + NU) * self.n_stages].reshape(self.n_stages, NX + NU)
+
+    # -- hooks ------------------------------------------------------------------------------
+    def _qp_settings(self):  # type: ignore[no-untyped-def]
+        return self.config.osqp
+
+    # -- guess management --------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the guess and the warm start (the next step re-initializes)."""
+        self.initialized = False
+        self.y = None
+        self._t_solution = math.nan
+
+    def _rollout_guess(self, x: Array, ref: ReferenceSamples) -> None:
+        """Initialize the guess by simulating the model under saturated h(x) from ``x``."""
+        cfg = self.config
+        self.X[0] = x
+        for i in range(self.n_stages):
+            lt = lyapunov.terms(self.X[i], ref.state[i, :4].copy(), ref.eta_dot[i], ref.eta_ddot[i],
+                                self._s, self._f, cfg.alpha1, cfg.alpha2)
+            u = np.clip(lt.h, -cfg.u_max, cfg.u_max) if np.all(np.isfinite(lt.h)) else np.zeros(NU)
+            self.U[i] = u
+            self.X[i + 1] = rk4(self.X[i], u, self._dt, self._s, self._f, cfg.model_substeps)
+        self.y = None
+        self.initialized = True
+
+    def _shift(self, k: int) -> None:
+        """Shift the guess by ``k`` >= 1 stages (the tail repeats the last input)."""
+        cfg = self.config
+        k = min(k, self.n_stages)
+        for j in range(k):
+            self.X[:-1] = self.X[1:]
+            self.U[:-1] = self.U[1:]
+            if j < k - 1:
+                self.X[-1] = rk4(self.X[-2], self.U[-1], self._dt, self._s, self._f, cfg.model_substeps)
+            if self.y is not None:
+                self.y = self.y[self._y_shift]
+        self._tail_pending = True  # X[N] = f_d(X[N-1], U[N-1]) comes with the linearization
+
+    def _sample_reference(self, t: float) -> ReferenceSamples:
+        """Reference at ``t + i dt``, i = 0..N, sliced from a cached grid when ``t`` is on it.
+
+        The window's yaw is moved by 2 pi k to the branch of the guess's yaw."""
+        n1 = self.n_stages + 1
+        c = self._cache
+        k = -1
+        if c is not None:
+            kf = (t - float(c.t_s[0])) / self._dt
+            k = round(kf)
+            if abs(kf - k) > 1e-7 or k < 0 or k + n1 > c.t_s.size:
+                k = -1
+        if k < 0:
+            times = t + self._dt * np.arange(self._cache_len + n1)
+            c = self._cache = self.reference.sample(times)
+            k = 0
+        sl = slice(k, k + n1)
+        state = c.state[sl]
+        if self.initialized:
+            m = round((float(self.X[0, 3]) - float(state[0, 3])) / TWO_PI)
+            if m:
+                state = state.copy()
+                state[:, 3] += TWO_PI * m
+        return ReferenceSamples(c.t_s[sl], state, c.eta_dot[sl], c.eta_ddot[sl], c.vb_dot[sl])
+
+    def _feedforward(self, ref: ReferenceSamples) -> Array:
+        """u_ff = F^-1 (v_r_dot - S v_r) of the reference's body velocities (N, 4)."""
+        return (ref.vb_dot[:-1] - self._s * ref.state[:-1, 4:]) / self._f
+
+    # -- filling the QP ----------------------------------------------------------------------
+    def _fill(self, ref: ReferenceSamples) -> None:
+        """Cost (q, P's obstacle blocks) and linearized dynamics along the guess."""
+        cfg = self.config
+        qp = self.qp
+        # tracking cost: q = -2 Q x_ref (stages and terminal), -2 R u_ff if asked
+        qs = self._stage_view(qp.q)
+        qs[:, :NX] = self._qx2[:-1] * ref.state[:-1]
+        qp.q[qp.ix[-1]: qp.ix[-1] + NX] = self._qx2[-1] * ref.state[-1]
+        if cfg.input_cost_about == "reference":
+            self._u_ref = self._feedforward(ref)
+            qs[:, NX:] = -2.0 * cfg.r * self._u_ref
+        if self._obstacles is not None:
+            pbar = self.X[:-1, :2]
+            _, g, h = self._obstacles.evaluate(pbar)
+            pd = self._p_diag.copy()
+            ixs = qp.ix[:-1]
+            pd[ixs] += h[:, 0, 0]
+            pd[ixs + 1] += h[:, 1, 1]
+            qp.set_p_diag(pd)
+            qp.add_p_xy(h[:, 0, 1])
+            lin = g - np.einsum("ijk,ik->ij", h, pbar)
+            qp.q[ixs] += lin[:, 0]
+            qp.q[ixs + 1] += lin[:, 1]
+        self._linearize()
+        if cfg.stability_constraint and cfg.stability_row == "predicted":
+            a_hat, _, _, _, _ = lyapunov.row_scalar(
+                self.X[0], ref.state[0, :4], ref.eta_dot[0], ref.eta_ddot[0], self._s, self._f,
+                cfg.alpha1, cfg.alpha2)
+            self._a_hat[:] = a_hat
+            self._u0_hat[:] = self.U[0]
+            # (1d) is homogeneous in z2: only the row's direction matters, so it enters the QP
+            # normalized (a tiny |a| near perfect tracking would make the QP ill-conditioned)
+            norm = float(np.sqrt(self._a_hat @ self._a_hat))
+            self._a_hat_scale = 1.0 / norm if norm > 1e-12 else 0.0
+            qp.set_row(self._a_hat * self._a_hat_scale)
+
+    def _linearize(self) -> Array:
+        """Linearized dynamics along the guess into ``A`` (rows x, y of ``-A_i``, ``-B_i``) and
+        the dynamics rows' bounds ``c_i`` (zero in the linear rows z..r). Returns ``f_d`` at
+        each interval (N, 8)."""
+        qp = self.qp
+        zb = self._z
+        zb[:, :NX] = self.X[:-1]
+        zb[:, NX:] = self.U
+        nxt, jx, jy, cx, cy = self._model.step(zb)
+        if self._tail_pending:
+            self.X[-1] = nxt[-1]
+            self._tail_pending = False
+        jac = jx.base if jx.base is not None and jx.base is jy.base else np.hstack([jx, jy])
+        np.negative(jac.take(self._var_flat), out=self._var_buf)
+        qp.Ax[self._var_pos] = self._var_buf
+        qp.mark_a_dirty()
+        self._lo_cx[:] = cx
+        self._hi_cx[:] = cx
+        self._lo_cy[:] = cy
+        self._hi_cy[:] = cy
+        return nxt
+
+    def _z_guess(self) -> Array:
+        z = np.zeros(self.qp.nz)
+        zs = self._stage_view(z)
+        zs[:, :NX] = self.X[:-1]
+        zs[:, NX:] = self.U
+        z[self.qp.ix[-1]: self.qp.ix[-1] + NX] = self.X[-1]
+        return z
+
+    def _align_yaw(self, x: Array) -> Array:
+        """The measured state on the guess's yaw branch (adds 2 pi k to psi if needed)."""
+        if not self.initialized:
+            return x
+        k = round((float(self.X[0, 3]) - float(x[3])) / TWO_PI)
+        if k:
+            x = x.copy()
+            x[3] += TWO_PI * k
+        return x
+
+    # -- one QP solve at the measured state ----------------------------------------------------
+    def _solve_at(self, x: Array, ref: ReferenceSamples) -> SolveOutcome:
+        """Set ``x_0`` and the stability row at the measured state ``x``, solve once."""
+        cfg = self.config
+        qp = self.qp
+        a_l, b, v, h_l, vdot_l = lyapunov.row_scalar(
+            x, ref.state[0, :4], ref.eta_dot[0], ref.eta_ddot[0], self._s, self._f,
+            cfg.alpha1, cfg.alpha2)
+        a = np.array(a_l)
+        h = np.array(h_l)
+        feasible = -cfg.u_max * (abs(a_l[0]) + abs(a_l[1]) + abs(a_l[2]) + abs(a_l[3])) <= b
+        out = SolveOutcome(Status.NOT_SOLVED, Fallback.NONE, None, a, b, feasible, False, v, h, vdot_l)
+        qp.lo[:NX] = x
+        qp.hi[:NX] = x
+        if cfg.stability_constraint:
+            if cfg.stability_row == "measured":
+                norm = float(np.sqrt(a @ a))
+                scale = 1.0 / norm if norm > 1e-12 else 0.0
+                qp.set_row(a * scale)
+                rhs = b * scale if scale else INF
+                slack_hi = 0.0
+            else:  # predicted coefficients, first-order corrected right-hand side
+                scale = self._a_hat_scale
+                rhs = (b - float((a - self._a_hat) @ self._u0_hat)) * scale if scale else INF
+                slack_hi = INF  # the approximate row may be tighter than the exact one
+            if feasible:
+                qp.hi[qp.row_stab], qp.hi[qp.row_slack] = rhs, slack_hi
+            elif cfg.infeasible_policy == "soften":
+                qp.hi[qp.row_stab], qp.hi[qp.row_slack] = rhs, INF
+                out.softened = True
+            elif cfg.infeasible_policy == "drop":
+                qp.hi[qp.row_stab], qp.hi[qp.row_slack] = INF, 0.0
+            else:
+                out.fallback = Fallback.STABILITY_ROW_INFEASIBLE
+                return out
+        sol = qp.solve()
+        out.solution = sol
+        out.status = status_from_osqp(sol.status_val)
+        if not out.status.ok:
+            out.fallback = Fallback.SOLVER_FAILED
+        elif not (math.isfinite(float(sol.z.sum())) and math.isfinite(float(sol.y.sum()))):
+            # (a sum is non-finite if any entry is; a finite overflow only errs on the safe side)
+            out.status, out.fallback = Status.NUMERICAL_ERROR, Fallback.NON_FINITE_SOLUTION
+        return out
+
+    def _accept(self, sol: QpSolution) -> None:
+        z = sol.z
+        zs = self._stage_view(z)
+        self.X[:-1] = zs[:, :NX]
+        self.U[:] = zs[:, NX:]
+        self.X[-1] = z[self.qp.ix[-1]: self.qp.ix[-1] + NX]
+        self.y = np.array(sol.y, dtype=float)
+
+    def _fallback_u(self, h: Array) -> Array:
+        if np.isfinite(h).all():
+            return np.clip(h, -self.config.u_max, self.config.u_max)
+        return np.zeros(NU)
+
+    def _finish(self, x: Array, t: float, ref: ReferenceSamples, out: SolveOutcome, prep_s: float,
+                t_start: float, qp_iter: int, sqp_iter: int) -> StepResult:
+        """Turn a solve outcome into ``u_0`` (clipped, projected onto the row) or a fallback."""
+        cfg = self.config
+        projected = False
+        a, b = out.a, out.b
+        ok = out.fallback is Fallback.NONE
+        if ok:
+            assert out.solution is not None
+            self._accept(out.solution)
+            u0 = np.minimum(np.maximum(self.U[0], -cfg.u_max), cfg.u_max)
+            if cfg.stability_constraint and out.feasible and float(a @ u0) > b:
+                u0 = lyapunov.project_box_halfspace(u0, a, b, cfg.u_max)
+                projected = True
+        else:
+            u0 = self._fallback_u(out.h)
+            # a sane guess for the next step: roll out the fallback policy from here
+            self._rollout_guess(x, ref)
+        self._t_solution = t
+        # V_dot(x, u0) = V_dot(x, h) + (b - a.u0)... written from (C11): the row is a.u - b
+        vd = out.vdot_lbsc + float(a @ u0) - b
+        au = float(a @ u0)
+        active = cfg.stability_constraint and abs(au - b) <= 1e-6 * (1.0 + abs(b))
+        stab = StabilityInfo(cfg.stability_constraint, out.feasible, active, out.softened,
+                             projected, out.v, vd, out.vdot_lbsc)
+        fb_s = time.perf_counter() - t_start
+        return StepResult(
+            u0=u0, status=out.status, fallback=out.fallback,
+            x_pred=self.X.copy() if ok else None, u_pred=self.U.copy() if ok else None,
+            qp_iterations=qp_iter, sqp_iterations=sqp_iter,
+            timing=Timing(prep_s, fb_s, prep_s + fb_s), stability=stab, t_s=t,
+        )
+
+    def _invalid(self, t: float, prep_s: float, t_start: float) -> StepResult:
+        """Result for a non-finite or ill-shaped measurement: hold (zero input)."""
+        self.reset()
+        u0 = np.zeros(NU)
+        fb_s = time.perf_counter() - t_start
+        stab = StabilityInfo(self.config.stability_constraint, False, False, False, False,
+                             math.nan, math.nan, math.nan)
+        return StepResult(u0, Status.INVALID_MEASUREMENT, Fallback.INVALID_MEASUREMENT, None, None,
+                          0, 0, Timing(prep_s, fb_s, prep_s + fb_s), stab, t)
+
+    # -- diagnostics ------------------------------------------------------------------------------
+    def kkt_residual(self, x: Array, t: float) -> float:
+        """KKT residual of the nonlinear problem at the current guess and duals (inf-norm).
+
+        Primal: initial-value and dynamics defects, box and row violation; dual:
+        ``grad J + J_c' y`` with the exact constraint Jacobian at the guess; and
+        complementarity of the duals with the bounds.
+        """
+        if not self.initialized or self.y is None:
+            return math.inf
+        x = self._align_yaw(np.asarray(x, dtype=float))
+        ref = self.reference.sample(t + self._stage_times, psi_hint=float(self.X[0, 3]))
+        self._fill(ref)
+        qp = self.qp
+        lt = lyapunov.terms(x, ref.state[0, :4].copy(), ref.eta_dot[0], ref.eta_ddot[0],
+                            self._s, self._f, self.config.alpha1, self.config.alpha2)
+        a, b = lyapunov.stability_row(x, lt, self._s, self._f)
+        qp.lo[:NX] = qp.hi[:NX] = x
+        if self.config.stability_constraint:
+            qp.set_row(a)
+            qp.hi[qp.row_stab] = b
+        z = self._z_guess()
+        y = self.y
+        px = qp.P @ z + qp.P.T @ z - qp.P.diagonal() * z
+        stat = np.abs(px + qp.q + qp.A.T @ y)
+        stat[qp.slack] = 0.0  # slack is fixed at 0 when the row is hard
+        az = qp.A @ z
+        primal = np.maximum(az - qp.hi, qp.lo - az).clip(min=0.0)
+        defects = self.X[1:] - rk4(self.X[:-1], self.U, self._dt, self._s, self._f, self.config.model_substeps)
+        comp = np.maximum(np.minimum(np.maximum(y, 0), np.abs(qp.hi - az)),
+                          np.minimum(np.maximum(-y, 0), np.abs(az - qp.lo)))
+        return float(max(stat.max(), primal.max(), np.abs(defects).max(), comp.max()))

@@ -1,0 +1,237 @@
+"""The sparse multiple-shooting QP of one RTI/SQP iteration, with a fixed pattern.
+
+Decision vector ``z = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N, s]`` (``s``: slack
+of the stability row). OSQP form ``min 1/2 z'Pz + q'z  s.t.  l <= Az <= u`` with rows
+
+    x_0                              = x(t_k)                    (8 rows)
+    x_{i+1} - A_i x_i - B_i u_i      = c_i,   i = 0..N-1         (8N rows, linearized f_d)
+    -u_max <= u_i <= u_max,          i = 0..N-1                  (4N rows)
+    a . u_0 - s                      <= b                        (stability row (1d))
+    0 <= s <= s_max                                              (s_max = 0: hard row)
+
+The pattern of ``P`` (upper triangle) and ``A`` is built once, from the structural
+non-zeros of the RK4 Jacobians; each step only refills value arrays through
+precomputed CSC index maps and calls OSQP ``update`` once. OSQP ``setup`` runs once,
+lazily at the first solve (so its scaling sees representative values).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from .config import OsqpSettings
+from .model import NU, NX
+
+Array = NDArray[np.float64]
+INF = 1e30  # OSQP_INFTY
+STAGE = NX + NU
+
+
+def _csc_with_map(rows: NDArray[np.int64], cols: NDArray[np.int64], shape: tuple[int, int]
+                  ) -> tuple[sp.csc_matrix, NDArray[np.int64]]:
+    """CSC matrix of the given (unique) entries and, per entry, its position in ``data``."""
+    ids = np.arange(1, rows.size + 1, dtype=float)
+    m = sp.coo_matrix((ids, (rows, cols)), shape=shape).tocsc()
+    m.sort_indices()
+    if m.nnz != rows.size:
+        raise AssertionError("duplicate entries in a QP pattern")
+    pos = np.empty(rows.size, dtype=np.int64)
+    pos[m.data.astype(np.int64) - 1] = np.arange(m.nnz)
+    return sp.csc_matrix((np.zeros(m.nnz), m.indices.copy(), m.indptr.copy()), shape=shape), pos
+
+
+@dataclass(frozen=True)
+class QpSolution:
+    """Raw result of one QP solve: OSQP status code, iterations, primal ``z`` and dual ``y``."""
+
+    status_val: int
+    iterations: int
+    z: Array
+    y: Array
+
+
+class ShootingQp:
+    """Fixed-pattern sparse QP for horizon ``n_stages`` (see module docstring).
+
+    Args:
+        n_stages: horizon N.
+        a_pattern: (8, 8) bool, structural non-zeros of ``A_i`` (off the identity).
+        b_pattern: (8, 4) bool, structural non-zeros of ``B_i``.
+        obstacle_stages: stage indices whose ``(x, y)`` block carries an obstacle Hessian.
+        settings: OSQP settings.
+    """
+
+    def __init__(self, n_stages: int, a_pattern: NDArray[np.bool_], b_pattern: NDArray[np.bool_],
+                 obstacle_stages: NDArray[np.int64], settings: OsqpSettings) -> None:
+        n_ = n_stages
+        self.n_stages = n_
+        self.nz = STAGE * n_ + NX + 1
+        self.slack = STAGE * n_ + NX
+        self.ix = STAGE * np.arange(n_ + 1)
+        self.iu = STAGE * np.arange(n_) + NX
+        self.row_dyn = NX + NX * np.arange(n_)
+        self.row_box = NX + NX * n_ + NU * np.arange(n_)
+        self.row_stab = NX + (NX + NU) * n_
+        self.row_slack = self.row_stab + 1
+        self.m = self.row_slack + 1
+        self.settings = settings
+
+        # ---- P: diagonal + (x, y) off-diagonal per obstacle stage (upper triangle) ----
+        diag = np.arange(self.nz - 1)  # the slack has no quadratic term
+        obs = np.asarray(obstacle_stages, dtype=np.int64)
+        p_rows = np.concatenate([diag, self.ix[obs]])
+        p_cols = np.concatenate([diag, self.ix[obs] + 1])
+        self.P, p_pos = _csc_with_map(p_rows, p_cols, (self.nz, self.nz))
+        self.p_pos_diag = p_pos[: diag.size]
+        self.p_pos_xy = p_pos[diag.size:]
+        self.obstacle_stages = obs
+
+        # ---- A ----
+        ar, ac = np.nonzero(a_pattern)
+        br, bc = np.nonzero(b_pattern)
+        self.a_rows, self.a_cols = ar, ac
+        self.b_rows, self.b_cols = br, bc
+        stages = np.arange(n_)
+        rows: list[NDArray[np.int64]] = []
+        cols: list[NDArray[np.int64]] = []
+        vals: list[Array] = []
+
+        def add(r: NDArray[np.int64], c: NDArray[np.int64], v: float) -> slice:
+            start = sum(x.size for x in rows)
+            rows.append(np.asarray(r, dtype=np.int64).ravel())
+            cols.append(np.asarray(c, dtype=np.int64).ravel())
+            vals.append(np.full(rows[-1].size, v))
+            return slice(start, start + rows[-1].size)
+
+        add(np.arange(NX), np.arange(NX), 1.0)  # x_0
+        add(self.row_dyn[:, None] + np.arange(NX), self.ix[1:, None] + np.arange(NX), 1.0)  # x_{i+1}
+        sl_a = add(self.row_dyn[:, None] + ar, self.ix[:-1, None] + ac, 0.0)  # -A_i
+        sl_b = add(self.row_dyn[:, None] + br, self.iu[:, None] + bc, 0.0)  # -B_i
+        add(self.row_box[:, None] + np.arange(NU), self.iu[:, None] + np.arange(NU), 1.0)
+        sl_row = add(np.full(NU, self.row_stab), self.iu[0] + np.arange(NU), 0.0)
+        add(np.array([self.row_stab]), np.array([self.slack]), -1.0)
+        add(np.array([self.row_slack]), np.array([self.slack]), 1.0)
+        del stages
+        r_all, c_all = np.concatenate(rows), np.concatenate(cols)
+        self.A, a_pos = _csc_with_map(r_all, c_all, (self.m, self.nz))
+        self.A.data[a_pos] = np.concatenate(vals)
+        self.a_pos_dyn_a = a_pos[sl_a]
+        self.a_pos_dyn_b = a_pos[sl_b]
+        self.a_pos_row = a_pos[sl_row]
+
+        # ---- value arrays (refilled in place every step) ----
+        self.Px = self.P.data  # views: P and A always hold the current values
+        self.Ax = self.A.data
+        self.q = np.zeros(self.nz)
+        self.lo = np.zeros(self.m)
+        self.hi = np.zeros(self.m)
+        self._solver: osqp.OSQP | None = None
+        self._raw: object | None = None
+        self.setup_count = 0
+        self._p_dirty = True
+        self._a_dirty = True
+
+    # ---- value setters ---------------------------------------------------------------------
+    def set_dynamics(self, a_mats: Array, b_mats: Array) -> None:
+        """Write ``-A_i`` and ``-B_i`` (shapes (N, 8, 8) and (N, 8, 4)) into ``A``."""
+        self.Ax[self.a_pos_dyn_a] = -a_mats[:, self.a_rows, self.a_cols].ravel()
+        self.Ax[self.a_pos_dyn_b] = -b_mats[:, self.b_rows, self.b_cols].ravel()
+        self._a_dirty = True
+
+    def set_row(self, a: Array) -> None:
+        """Coefficients of the stability row on ``u_0`` (4,)."""
+        self.Ax[self.a_pos_row] = a
+        self._a_dirty = True
+
+    def set_p_diag(self, diag: Array) -> None:
+        """Diagonal of ``P`` for every variable but the slack ((nz - 1,))."""
+        self.Px[self.p_pos_diag] = diag
+        self._p_dirty = True
+
+    def add_p_xy(self, h_xy: Array) -> None:
+        """Off-diagonal ``P[x_i, y_i]`` for the obstacle stages ((len(obstacle_stages),))."""
+        self.Px[self.p_pos_xy] = h_xy
+        self._p_dirty = True
+
+    def mark_a_dirty(self) -> None:
+        """Flag that ``Ax`` was written directly."""
+        self._a_dirty = True
+
+    def mark_p_dirty(self) -> None:
+        """Flag that ``Px`` was written directly."""
+        self._p_dirty = True
+
+    # ---- solve -----------------------------------------------------------------------------
+    def _setup(self) -> None:
+        solver = osqp.OSQP()
+        solver.setup(self.P, self.q, self.A, self.lo, self.hi, **self.settings.as_osqp_kwargs())
+        self._solver = solver
+        raw = getattr(solver, "_solver", None)
+        # fast path: the extension object (skips per-call Python bookkeeping of osqp.OSQP)
+        needed = ("update_data_vec", "update_data_mat", "solve", "warm_start", "info", "solution")
+        self._raw = raw if raw is not None and all(hasattr(raw, a) for a in needed) else None
+        self.setup_count += 1
+        self._p_dirty = self._a_dirty = False
+
+    def warm_start(self, z: Array, y: Array | None) -> None:
+        """Warm-start OSQP with primal ``z`` and dual ``y`` (zeros if None)."""
+        if self._solver is None:
+            return
+        yy = np.zeros(self.m) if y is None else y
+        if self._raw is not None:
+            self._raw.warm_start(z, yy)  # type: ignore[attr-defined]
+        else:
+            self._solver.warm_start(x=z, y=yy)
+
+    def push_matrices(self) -> None:
+        """Send changed ``P``/``A`` values to OSQP now (this refactorizes the KKT system).
+
+        Called in the preparation phase so that the feedback solve only updates vectors.
+        The first call runs OSQP ``setup``."""
+        if self._solver is None:
+            self._setup()
+            return
+        if not (self._p_dirty or self._a_dirty):
+            return
+        px = self.Px if self._p_dirty else None
+        ax = self.Ax if self._a_dirty else None
+        if self._raw is not None:
+            self._raw.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=None)  # type: ignore[attr-defined]
+        else:
+            kw: dict[str, Array] = {}
+            if px is not None:
+                kw["Px"] = px
+            if ax is not None:
+                kw["Ax"] = ax
+            self._solver.update(**kw)
+        self._p_dirty = self._a_dirty = False
+
+    def solve(self) -> QpSolution:
+        """Push the current vectors (and any changed matrix values) into OSQP, solve once."""
+        if self._solver is None:
+            self._setup()
+        else:
+            if self._raw is not None:
+                self._raw.update_data_vec(q=self.q, l=self.lo, u=self.hi)  # type: ignore[attr-defined]
+            else:
+                self._solver.update(q=self.q, l=self.lo, u=self.hi)
+            if self._p_dirty or self._a_dirty:
+                self.push_matrices()
+        if self._raw is not None:
+            raw = self._raw
+            raw.solve()  # type: ignore[attr-defined]
+            info = raw.info  # type: ignore[attr-defined]
+            sol = raw.solution  # type: ignore[attr-defined]
+            return QpSolution(int(info.status_val), int(info.iter), sol.x, sol.y)
+        assert self._solver is not None
+        res = self._solver.solve(raise_error=False)
+        return QpSolution(int(res.info.status_val), int(res.info.iter), res.x, res.y)
+
+    def matrices(self) -> tuple[sp.csc_matrix, Array, sp.csc_matrix, Array, Array]:
+        """Copies of ``(P, q, A, l, u)`` as currently filled (P upper triangular)."""
+        return self.P.copy(), self.q.copy(), self.A.copy(), self.lo.copy(), self.hi.copy()

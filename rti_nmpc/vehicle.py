@@ -1,0 +1,145 @@
+"""Vehicle parameters of the velocity-command model (SPEC section 1).
+
+Each body axis (forward u, lateral v, vertical w, yaw rate r) is a first-order lag
+
+    v_dot_i = -1/tau_i v_i + K_i/tau_i u_i      (S = diag(-1/tau), F = diag(K/tau))
+
+driven by the normalized input ``u_i`` in [-u_max, u_max]. ``input_scale`` maps one unit
+of normalized input to a physical setpoint at the MAVLink boundary (m/s for u, v, w and
+rad/s for r).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigError, FileFormatError
+from .tomlfile import check_keys, expect_table, load_toml
+
+AXES = ("u", "v", "w", "r")
+_VEHICLE_KEYS = ("name", "gain", "tau_s", "input_scale", "delay_s", "description")
+
+
+def _four_positive(name: str, values: Sequence[float]) -> tuple[float, float, float, float]:
+    try:
+        arr = [float(v) for v in values]
+    except (TypeError, ValueError):
+        raise ConfigError(name, values, "give four numbers, one per axis (u, v, w, r)") from None
+    if len(arr) != 4:
+        raise ConfigError(name, values, "give exactly four numbers, one per axis (u, v, w, r)")
+    for axis, v in zip(AXES, arr):
+        if not math.isfinite(v) or v <= 0.0:
+            raise ConfigError(f"{name}[{axis}]", v, "must be a finite number > 0")
+    return (arr[0], arr[1], arr[2], arr[3])
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """First-order velocity-command model of a multirotor (SPEC section 1).
+
+    Attributes:
+        name: identifier (e.g. ``"m100"``).
+        gain: steady-state gain K per axis (u, v, w, r), [m/s per unit] and [rad/s per unit].
+        tau_s: time constant tau per axis, seconds.
+        input_scale: physical setpoint per unit of normalized input, used only at the
+            MAVLink boundary ([m/s, m/s, m/s, rad/s] per unit).
+        delay_s: identified pure input delay, seconds (informational; the model has none).
+        description: free text (provenance of the numbers).
+    """
+
+    name: str = "m100"
+    gain: tuple[float, float, float, float] = (1.683, 1.420, 1.068, 1.025)
+    tau_s: tuple[float, float, float, float] = (1.137, 0.901, 0.436, 0.303)
+    input_scale: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    delay_s: float = 0.0
+    description: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "gain", _four_positive("gain", self.gain))
+        object.__setattr__(self, "tau_s", _four_positive("tau_s", self.tau_s))
+        object.__setattr__(self, "input_scale", _four_positive("input_scale", self.input_scale))
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError("name", self.name, "give a non-empty string")
+        if not math.isfinite(self.delay_s) or self.delay_s < 0.0:
+            raise ConfigError("delay_s", self.delay_s, "must be a finite number >= 0")
+
+    # -- model matrices (diagonals) -------------------------------------------------------
+    @property
+    def s_diag(self) -> NDArray[np.float64]:
+        """Diagonal of S = diag(-1/tau_i), 1/s."""
+        return -1.0 / np.asarray(self.tau_s)
+
+    @property
+    def f_diag(self) -> NDArray[np.float64]:
+        """Diagonal of F = diag(K_i/tau_i), (m/s or rad/s) per unit per second."""
+        return np.asarray(self.gain) / np.asarray(self.tau_s)
+
+    def with_gain_error(self, factor: float | Sequence[float]) -> Vehicle:
+        """Copy with every gain multiplied by ``factor`` (scalar or per axis), e.g. 1.3."""
+        f = np.broadcast_to(np.asarray(factor, dtype=float), (4,))
+        g = tuple(float(k * e) for k, e in zip(self.gain, f))
+        return Vehicle(self.name, g, self.tau_s, self.input_scale, self.delay_s, self.description)  # type: ignore[arg-type]
+
+    # -- constructors ---------------------------------------------------------------------
+    @classmethod
+    def m100(cls) -> Vehicle:
+        """Default DJI M100 parameters (SPEC section 1, diagonal of a public identification)."""
+        return cls(description="DJI M100, diagonal of a public velocity-command identification")
+
+    @classmethod
+    def from_mapping(cls, table: Mapping[str, Any], source: str = "<vehicle>") -> Vehicle:
+        """Build from a ``[vehicle]`` table; unknown keys raise :class:`FileFormatError`."""
+        check_keys(table, _VEHICLE_KEYS, "vehicle", source)
+        kwargs: dict[str, Any] = dict(table)
+        try:
+            return cls(**kwargs)
+        except ConfigError as exc:
+            raise FileFormatError(source, f"[vehicle] {exc}") from None
+        except TypeError as exc:
+            raise FileFormatError(source, f"[vehicle] wrong type: {exc}") from None
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Vehicle:
+        """Load a vehicle file: a ``[vehicle]`` table (see ``rti_nmpc/vehicles/m100.toml``)."""
+        data = load_toml(path)
+        check_keys(data, ("vehicle",), "top level", str(path))
+        if "vehicle" not in data:
+            raise FileFormatError(str(path), "missing [vehicle] table")
+        return cls.from_mapping(expect_table(data["vehicle"], "vehicle", str(path)), str(path))
+
+    def to_toml(self) -> str:
+        """Serialize as a vehicle file that :meth:`from_toml` reads back exactly."""
+
+        def arr(v: Sequence[float]) -> str:
+            return "[" + ", ".join(repr(float(x)) for x in v) + "]"
+
+        lines = [
+            "[vehicle]",
+            f'name = "{self.name}"',
+            f"gain = {arr(self.gain)}",
+            f"tau_s = {arr(self.tau_s)}",
+            f"input_scale = {arr(self.input_scale)}",
+            f"delay_s = {self.delay_s!r}",
+        ]
+        if self.description:
+            desc = self.description.replace("\\", "\\\\").replace('"', '\\"')
+            lines.append(f'description = "{desc}"')
+        return "\n".join(lines) + "\n"
+
+
+def load_vehicle(spec: str | Path) -> Vehicle:
+    """Resolve ``spec``: a built-in name (``m100``) or a path to a vehicle TOML file."""
+    s = str(spec)
+    if s == "m100":
+        return Vehicle.m100()
+    builtin = Path(__file__).parent / "vehicles" / f"{s}.toml"
+    if builtin.is_file():
+        return Vehicle.from_toml(builtin)
+    return Vehicle.from_toml(s)
