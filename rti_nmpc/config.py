@@ -25,10 +25,14 @@ def _diag(name: str, value: Sequence[float], n: int, strictly_positive: bool) ->
         raise ConfigError(name, value, f"give {n} numbers (the diagonal)") from None
     if arr.ndim == 2 and arr.shape == (n, n):
         if np.any(arr - np.diag(np.diag(arr))):
-            raise ConfigError(name, "full matrix", f"only diagonal weights are supported; give {n} numbers")
+            raise ConfigError(
+                name, "full matrix", f"only diagonal weights are supported; give {n} numbers"
+            )
         arr = np.diag(arr)
     if arr.shape != (n,):
-        raise ConfigError(name, f"shape {arr.shape}", f"give exactly {n} numbers (the diagonal), shape ({n},)")
+        raise ConfigError(
+            name, f"shape {arr.shape}", f"give exactly {n} numbers (the diagonal), shape ({n},)"
+        )
     if not np.all(np.isfinite(arr)):
         raise ConfigError(name, value, "every weight must be finite")
     if strictly_positive and np.any(arr <= 0):
@@ -43,7 +47,9 @@ def _positive(name: str, value: float, allow_zero: bool = False) -> float:
         raise ConfigError(name, value, "give a number")
     v = float(value)
     if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ConfigError(name, value, "must be a finite number " + (">= 0" if allow_zero else "> 0"))
+        raise ConfigError(
+            name, value, "must be a finite number " + (">= 0" if allow_zero else "> 0")
+        )
     return v
 
 
@@ -53,7 +59,10 @@ class OsqpSettings:
 
     ``time_limit_s`` caps one QP solve (0 disables the cap); ``max_iter`` caps ADMM
     iterations. ``check_termination`` is the interval (in iterations) of the
-    convergence check.
+    convergence check. ``scaling`` is the number of Ruiz equilibration passes of our own
+    fixed scaling, computed once at setup (OSQP's own scaling is off: it would be
+    recomputed at every matrix update). ``adaptive_rho_interval`` must be fixed
+    (> 0) for deterministic behaviour; 0 lets OSQP choose it from measured time.
     """
 
     eps_abs: float = 1e-5
@@ -64,7 +73,7 @@ class OsqpSettings:
     sigma: float = 1e-6
     alpha: float = 1.6
     adaptive_rho: bool = True
-    adaptive_rho_interval: int = 0
+    adaptive_rho_interval: int = 25
     check_termination: int = 5
     polishing: bool = False
     scaling: int = 10
@@ -79,8 +88,17 @@ class OsqpSettings:
             raise ConfigError("osqp.alpha", self.alpha, "the relaxation must lie in (0, 2)")
         for name in ("max_iter", "check_termination", "scaling", "adaptive_rho_interval"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (name == "max_iter" and v < 1):
-                raise ConfigError(f"osqp.{name}", v, "give a whole number" + (" >= 1" if name == "max_iter" else " >= 0"))
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int)
+                or v < 0
+                or (name == "max_iter" and v < 1)
+            ):
+                raise ConfigError(
+                    f"osqp.{name}",
+                    v,
+                    "give a whole number" + (" >= 1" if name == "max_iter" else " >= 0"),
+                )
 
     def as_osqp_kwargs(self) -> dict[str, Any]:
         """Keyword arguments for ``osqp.OSQP.setup``."""
@@ -160,22 +178,29 @@ class NmpcConfig:
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
             raise ConfigError("horizon", self.horizon, "the horizon N must be a whole number >= 1")
         if self.horizon > 500:
-            raise ConfigError("horizon", self.horizon, "N > 500 is not supported; use a longer dt_s")
+            raise ConfigError(
+                "horizon", self.horizon, "N > 500 is not supported; use a longer dt_s"
+            )
         _positive("dt_s", self.dt_s)
         object.__setattr__(self, "q_diag", _diag("q_diag", self.q_diag, 8, False))
         object.__setattr__(self, "r_diag", _diag("r_diag", self.r_diag, 4, True))
         if self.terminal_q_diag is not None:
-            object.__setattr__(self, "terminal_q_diag", _diag("terminal_q_diag", self.terminal_q_diag, 8, False))
+            object.__setattr__(
+                self, "terminal_q_diag", _diag("terminal_q_diag", self.terminal_q_diag, 8, False)
+            )
         if self.input_cost_about not in ("zero", "reference"):
-            raise ConfigError("input_cost_about", self.input_cost_about, "use 'zero' or 'reference'")
+            raise ConfigError(
+                "input_cost_about", self.input_cost_about, "use 'zero' or 'reference'"
+            )
         _positive("u_max", self.u_max)
         _positive("alpha1", self.alpha1)
         _positive("alpha2", self.alpha2)
         if self.stability_row not in ("predicted", "measured"):
             raise ConfigError("stability_row", self.stability_row, "use 'predicted' or 'measured'")
         if self.infeasible_policy not in ("soften", "fallback", "drop"):
-            raise ConfigError("infeasible_policy", self.infeasible_policy,
-                              "use 'soften', 'fallback' or 'drop'")
+            raise ConfigError(
+                "infeasible_policy", self.infeasible_policy, "use 'soften', 'fallback' or 'drop'"
+            )
         _positive("slack_penalty", self.slack_penalty)
         for name in ("stability_constraint", "obstacle_cost"):
             if not isinstance(getattr(self, name), bool):
@@ -211,8 +236,9 @@ class NmpcConfig:
 
     def obstacle_model(self) -> ObstacleCost:
         """The obstacle cost object for these settings."""
-        return ObstacleCost(self.obstacles, self.obstacle_weight, self.obstacle_steepness_per_m,
-                            self.obstacle_form)
+        return ObstacleCost(
+            self.obstacles, self.obstacle_weight, self.obstacle_steepness_per_m, self.obstacle_form
+        )
 
     def with_(self, **changes: Any) -> NmpcConfig:
         """Copy with ``changes`` applied (validated)."""
@@ -225,14 +251,19 @@ class NmpcConfig:
         kwargs: dict[str, Any] = {}
         for key, value in table.items():
             if key not in names:
-                raise ConfigError(key, value, f"unknown controller setting; allowed: {', '.join(sorted(names))}")
+                raise ConfigError(
+                    key, value, f"unknown controller setting; allowed: {', '.join(sorted(names))}"
+                )
             kwargs[key] = value
         if "osqp" in kwargs and isinstance(kwargs["osqp"], Mapping):
             onames = {f.name for f in fields(OsqpSettings)}
             for key in kwargs["osqp"]:
                 if key not in onames:
-                    raise ConfigError(f"osqp.{key}", kwargs["osqp"][key],
-                                      f"unknown OSQP setting; allowed: {', '.join(sorted(onames))}")
+                    raise ConfigError(
+                        f"osqp.{key}",
+                        kwargs["osqp"][key],
+                        f"unknown OSQP setting; allowed: {', '.join(sorted(onames))}",
+                    )
             kwargs["osqp"] = OsqpSettings(**kwargs["osqp"])
         for key in ("q_diag", "r_diag", "terminal_q_diag"):
             if key in kwargs and isinstance(kwargs[key], list):

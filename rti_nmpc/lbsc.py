@@ -27,7 +27,9 @@ class LbscController:
     Uses ``config.alpha1``, ``config.alpha2`` and ``config.u_max`` of an :class:`NmpcConfig`.
     """
 
-    def __init__(self, vehicle: Vehicle, reference: Reference, config: NmpcConfig | None = None) -> None:
+    def __init__(
+        self, vehicle: Vehicle, reference: Reference, config: NmpcConfig | None = None
+    ) -> None:
         self.vehicle = vehicle
         self.reference = reference
         self.config = config if config is not None else NmpcConfig()
@@ -50,11 +52,29 @@ class LbscController:
         if xa.shape != (8,) or not np.all(np.isfinite(xa)):
             dt = time.perf_counter() - t0
             stab = StabilityInfo(False, False, False, False, False, math.nan, math.nan, math.nan)
-            return StepResult(np.zeros(4), Status.INVALID_MEASUREMENT, Fallback.INVALID_MEASUREMENT,
-                              None, None, 0, 0, Timing(0.0, dt, dt), stab, t)
+            return StepResult(
+                np.zeros(4),
+                Status.INVALID_MEASUREMENT,
+                Fallback.INVALID_MEASUREMENT,
+                None,
+                None,
+                0,
+                0,
+                Timing(0.0, dt, dt),
+                stab,
+                t,
+            )
         ref = self.reference.sample(np.array([t]), psi_hint=float(xa[3]))
-        lt = lyapunov.terms(xa, ref.state[0, :4].copy(), ref.eta_dot[0], ref.eta_ddot[0],
-                            self._s, self._f, cfg.alpha1, cfg.alpha2)
+        lt = lyapunov.terms(
+            xa,
+            ref.state[0, :4].copy(),
+            ref.eta_dot[0],
+            ref.eta_ddot[0],
+            self._s,
+            self._f,
+            cfg.alpha1,
+            cfg.alpha2,
+        )
         u = np.clip(lt.h, -cfg.u_max, cfg.u_max)
         saturated = bool(np.any(np.abs(lt.h) > cfg.u_max))
         self.steps += 1
@@ -63,4 +83,6 @@ class LbscController:
         vd_l = -cfg.alpha1 * float(lt.z1 @ lt.z1) - cfg.alpha2 * float(lt.z2 @ lt.z2)
         dt = time.perf_counter() - t0
         stab = StabilityInfo(False, not saturated, False, False, False, lt.value, vd, vd_l)
-        return StepResult(u, Status.LBSC, Fallback.NONE, None, None, 0, 0, Timing(0.0, dt, dt), stab, t)
+        return StepResult(
+            u, Status.LBSC, Fallback.NONE, None, None, 0, 0, Timing(0.0, dt, dt), stab, t
+        )

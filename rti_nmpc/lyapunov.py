@@ -74,14 +74,23 @@ def terms(
     return LyapunovTerms(z1, z2, mu, value, h)
 
 
-def vdot(x: Array, u: Array, lt: LyapunovTerms, s_diag: Array, f_diag: Array,
-         alpha1: float, alpha2: float) -> float:
+def vdot(
+    x: Array,
+    u: Array,
+    lt: LyapunovTerms,
+    s_diag: Array,
+    f_diag: Array,
+    alpha1: float,
+    alpha2: float,
+) -> float:
     """V_dot(x, u) of (C11) for the input ``u`` (4,), given the terms at ``x``."""
     psi = float(x[3])
     c, s = math.cos(psi), math.sin(psi)
     vb_dot = s_diag * x[4:8] + f_diag * u
     return float(
-        -alpha1 * lt.z1 @ lt.z1 - alpha2 * lt.z2 @ lt.z2 + lt.z2 @ (lt.mu - _rot_apply(c, s, vb_dot))
+        -alpha1 * lt.z1 @ lt.z1
+        - alpha2 * lt.z2 @ lt.z2
+        + lt.z2 @ (lt.mu - _rot_apply(c, s, vb_dot))
     )
 
 
@@ -95,7 +104,10 @@ def stability_row(x: Array, lt: LyapunovTerms, s_diag: Array, f_diag: Array) -> 
 
 
 def row_feasible(a: Array, b: float, u_max: float, tol: float = 0.0) -> bool:
-    """Closed-form feasibility of ``a . u <= b`` inside ``|u|_inf <= u_max``: ``-u_max|a|_1 <= b``."""
+    """Closed-form feasibility of ``a . u <= b`` in the box ``|u|_inf <= u_max``.
+
+    The row is satisfiable iff its minimum over the box, ``-u_max |a|_1``, is ``<= b``.
+    """
     return -u_max * float(np.abs(a).sum()) <= b + tol
 
 
@@ -121,8 +133,15 @@ def project_box_halfspace(u: Array, a: Array, b: float, u_max: float) -> Array:
     g_lo = g(v0)
     if g_lo <= 0.0:
         return np.array(v0)
-    bps = sorted({bp for i in range(n) if al[i] != 0.0
-                  for bp in ((ul[i] - u_max) / al[i], (ul[i] + u_max) / al[i]) if bp > 0.0})
+    bps = sorted(
+        {
+            bp
+            for i in range(n)
+            if al[i] != 0.0
+            for bp in ((ul[i] - u_max) / al[i], (ul[i] + u_max) / al[i])
+            if bp > 0.0
+        }
+    )
     lo = 0.0
     for hi in bps:
         g_hi = g(clip_at(hi))
@@ -134,8 +153,14 @@ def project_box_halfspace(u: Array, a: Array, b: float, u_max: float) -> Array:
 
 
 def vdot_bound_condition(
-    f_bar: float, s_bar: float, eta1_bar: float, eta2_bar: float, z1_0: float, z2_0: float,
-    alpha1: float, alpha2: float,
+    f_bar: float,
+    s_bar: float,
+    eta1_bar: float,
+    eta2_bar: float,
+    z1_0: float,
+    z2_0: float,
+    alpha1: float,
+    alpha2: float,
 ) -> float:
     """Right-hand side of (D8): an upper bound on |h(x)|_inf along the closed loop.
 
@@ -149,8 +174,14 @@ def vdot_bound_condition(
 
 
 def row_scalar(
-    x: Array, eta_r: Array, eta_r_dot: Array, eta_r_ddot: Array, s_diag: Array, f_diag: Array,
-    alpha1: float, alpha2: float,
+    x: Array,
+    eta_r: Array,
+    eta_r_dot: Array,
+    eta_r_ddot: Array,
+    s_diag: Array,
+    f_diag: Array,
+    alpha1: float,
+    alpha2: float,
 ) -> tuple[list[float], float, float, list[float], float]:
     """Hot-path version of :func:`terms` + :func:`stability_row` in plain floats.
 
@@ -187,8 +218,12 @@ def row_scalar(
     # a = -F R' z2 ;  b = -z2'(mu - R S v_b)
     a = [-f0 * (c * z20 + s * z21), -f1 * (-s * z20 + c * z21), -f2 * z22, -f3 * z23]
     su, sv = s0 * u, s1 * v
-    b = -(z20 * (mu0 - (c * su - s * sv)) + z21 * (mu1 - (s * su + c * sv))
-          + z22 * (mu2 - s2 * w) + z23 * (mu3 - s3 * r))
+    b = -(
+        z20 * (mu0 - (c * su - s * sv))
+        + z21 * (mu1 - (s * su + c * sv))
+        + z22 * (mu2 - s2 * w)
+        + z23 * (mu3 - s3 * r)
+    )
     z1sq = z10 * z10 + z11 * z11 + z12 * z12 + z13 * z13
     z2sq = z20 * z20 + z21 * z21 + z22 * z22 + z23 * z23
     return a, b, 0.5 * (z1sq + z2sq), h, -a1 * z1sq - a2 * z2sq

@@ -26,7 +26,9 @@ Array = NDArray[np.float64]
 def rotation(psi: float) -> Array:
     """R(psi) of SPEC section 1 (body -> inertial for [u, v, w, r]), shape (4, 4)."""
     c, s = np.cos(psi), np.sin(psi)
-    return np.array([[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    return np.array(
+        [[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+    )
 
 
 def dynamics(x: Array, u: Array, s_diag: Array, f_diag: Array) -> Array:
@@ -192,7 +194,7 @@ class StructuredRk4:
         ns = self.n_stages
         zt = z.T
         p = self.d_all_t @ zt  # (3 ns, M), contiguous row blocks
-        psi, uu, vv = p[:ns], p[ns:2 * ns], p[2 * ns:]
+        psi, uu, vv = p[:ns], p[ns : 2 * ns], p[2 * ns :]
         c = np.cos(psi)
         s = np.sin(psi)
         kx = c * uu
@@ -202,11 +204,11 @@ class StructuredRk4:
         g = np.empty((3 * ns, 2 * z.shape[0]))
         m = z.shape[0]
         g[:ns, :m] = c
-        np.negative(s, out=g[ns:2 * ns, :m])
-        np.negative(ky, out=g[2 * ns:, :m])
+        np.negative(s, out=g[ns : 2 * ns, :m])
+        np.negative(ky, out=g[2 * ns :, :m])
         g[:ns, m:] = s
-        g[ns:2 * ns, m:] = c
-        g[2 * ns:, m:] = kx
+        g[ns : 2 * ns, m:] = c
+        g[2 * ns :, m:] = kx
         g *= self.beta3
         jac = self.d_stack_t @ g  # (12, 2M)
         jx, jy = jac[:, :m], jac[:, m:]

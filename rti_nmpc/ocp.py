@@ -27,12 +27,16 @@ Array = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
 
 
-def structural_patterns(vehicle: Vehicle, config: NmpcConfig) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+def structural_patterns(
+    vehicle: Vehicle, config: NmpcConfig
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """Structural non-zeros of the RK4 Jacobians ``A_i`` and ``B_i`` (union over random points)."""
     rng = np.random.default_rng(12345)
     x = rng.normal(size=(16, NX)) * 2.0
     u = rng.uniform(-1, 1, size=(16, NU))
-    _, a, b = rk4_with_jacobians(x, u, config.dt_s, vehicle.s_diag, vehicle.f_diag, config.model_substeps)
+    _, a, b = rk4_with_jacobians(
+        x, u, config.dt_s, vehicle.s_diag, vehicle.f_diag, config.model_substeps
+    )
     return np.any(np.abs(a) > 0, axis=0), np.any(np.abs(b) > 0, axis=0)
 
 
@@ -43,19 +47,21 @@ class SolveOutcome:
     status: Status
     fallback: Fallback
     solution: QpSolution | None
-    a: Array
+    a: list[float]
     b: float
     feasible: bool
     softened: bool
     v: float
-    h: Array
+    h: list[float]
     vdot_lbsc: float
 
 
 class ShootingController:
     """Base of :class:`RtiController` and :class:`SqpController` (not used directly)."""
 
-    def __init__(self, vehicle: Vehicle, reference: Reference, config: NmpcConfig | None = None) -> None:
+    def __init__(
+        self, vehicle: Vehicle, reference: Reference, config: NmpcConfig | None = None
+    ) -> None:
         self.vehicle = vehicle
         self.reference = reference
         self.config = config if config is not None else NmpcConfig()
@@ -93,19 +99,21 @@ class ShootingController:
         self._var_col = np.concatenate([ac[sel_a], NX + bc[sel_b]])
         # flat index into the (12, 2N) Jacobian block [jx | jy] that StructuredRk4.step returns
         stage_idx = np.arange(n_)[:, None]
-        self._var_flat = (self._var_col[None, :] * (2 * n_) + self._var_row[None, :] * n_ + stage_idx)
+        self._var_flat = self._var_col[None, :] * (2 * n_) + self._var_row[None, :] * n_ + stage_idx
         self._var_buf = np.zeros(self._var_flat.shape)
         r0 = NX  # first dynamics row
-        self._lo_cx = qp.lo[r0: r0 + NX * n_: NX]
-        self._hi_cx = qp.hi[r0: r0 + NX * n_: NX]
-        self._lo_cy = qp.lo[r0 + 1: r0 + NX * n_: NX]
-        self._hi_cy = qp.hi[r0 + 1: r0 + NX * n_: NX]
+        self._lo_cx = qp.lo[r0 : r0 + NX * n_ : NX]
+        self._hi_cx = qp.hi[r0 : r0 + NX * n_ : NX]
+        self._lo_cy = qp.lo[r0 + 1 : r0 + NX * n_ : NX]
+        self._hi_cy = qp.hi[r0 + 1 : r0 + NX * n_ : NX]
         self._idx_x = qp.ix[:, None] + np.arange(NX)
         self._idx_u = qp.iu[:, None] + np.arange(NU)
         self._idx_u0 = self._idx_u[0]
         self._stage_times = cfg.dt_s * np.arange(n_ + 1)
         # constant parts of the QP
-        self._p_diag = np.concatenate([np.tile(np.concatenate([2 * cfg.q, 2 * cfg.r]), n_), 2 * cfg.q_terminal])
+        self._p_diag = np.concatenate(
+            [np.tile(np.concatenate([2 * cfg.q, 2 * cfg.r]), n_), 2 * cfg.q_terminal]
+        )
         qp.set_p_diag(self._p_diag)
         qp.lo[qp.row_box[:, None] + np.arange(NU)] = -cfg.u_max
         qp.hi[qp.row_box[:, None] + np.arange(NU)] = cfg.u_max
@@ -120,8 +128,8 @@ class ShootingController:
         perm = np.arange(m)
         perm[:NX] = qp.row_dyn[0] + np.arange(NX)
         if n_ > 1:
-            perm[qp.row_dyn[0]: qp.row_dyn[-1]] = np.arange(qp.row_dyn[1], qp.row_dyn[-1] + NX)
-            perm[qp.row_box[0]: qp.row_box[-1]] = np.arange(qp.row_box[1], qp.row_box[-1] + NU)
+            perm[qp.row_dyn[0] : qp.row_dyn[-1]] = np.arange(qp.row_dyn[1], qp.row_dyn[-1] + NX)
+            perm[qp.row_box[0] : qp.row_box[-1]] = np.arange(qp.row_box[1], qp.row_box[-1] + NU)
         self._y_shift = perm
         # guess and state
         self.X = np.zeros((n_ + 1, NX))
@@ -135,10 +143,12 @@ class ShootingController:
         self._tail_pending = False
         self._a_hat = np.zeros(NU)
         self._a_hat_scale = 0.0
-        self._u0_hat = np.zeros(NU)
+        self._a_hat_l1 = 0.0
+        self._a_hat_l = [0.0, 0.0, 0.0, 0.0]
+        self._u0_hat_l = [0.0, 0.0, 0.0, 0.0]
         self._cache_len = 256
 
-    # -- views into the QP vectors (stage-major layout, 12 entries a stage) -------------------------
+    # -- views into the QP vectors (stage-major layout, 12 entries a stage) --------------------
     def _stage_view(self, vec: Array) -> Array:
         return vec[: (NX + NU) * self.n_stages].reshape(self.n_stages, NX + NU)
 
@@ -158,8 +168,16 @@ class ShootingController:
         cfg = self.config
         self.X[0] = x
         for i in range(self.n_stages):
-            lt = lyapunov.terms(self.X[i], ref.state[i, :4].copy(), ref.eta_dot[i], ref.eta_ddot[i],
-                                self._s, self._f, cfg.alpha1, cfg.alpha2)
+            lt = lyapunov.terms(
+                self.X[i],
+                ref.state[i, :4].copy(),
+                ref.eta_dot[i],
+                ref.eta_ddot[i],
+                self._s,
+                self._f,
+                cfg.alpha1,
+                cfg.alpha2,
+            )
             u = np.clip(lt.h, -cfg.u_max, cfg.u_max) if np.all(np.isfinite(lt.h)) else np.zeros(NU)
             self.U[i] = u
             self.X[i + 1] = rk4(self.X[i], u, self._dt, self._s, self._f, cfg.model_substeps)
@@ -174,7 +192,9 @@ class ShootingController:
             self.X[:-1] = self.X[1:]
             self.U[:-1] = self.U[1:]
             if j < k - 1:
-                self.X[-1] = rk4(self.X[-2], self.U[-1], self._dt, self._s, self._f, cfg.model_substeps)
+                self.X[-1] = rk4(
+                    self.X[-2], self.U[-1], self._dt, self._s, self._f, cfg.model_substeps
+                )
             if self.y is not None:
                 self.y = self.y[self._y_shift]
         self._tail_pending = True  # X[N] = f_d(X[N-1], U[N-1]) comes with the linearization
@@ -191,7 +211,7 @@ class ShootingController:
             k = round(kf)
             if abs(kf - k) > 1e-7 or k < 0 or k + n1 > c.t_s.size:
                 k = -1
-        if k < 0:
+        if c is None or k < 0:
             times = t + self._dt * np.arange(self._cache_len + n1)
             c = self._cache = self.reference.sample(times)
             k = 0
@@ -216,7 +236,7 @@ class ShootingController:
         # tracking cost: q = -2 Q x_ref (stages and terminal), -2 R u_ff if asked
         qs = self._stage_view(qp.q)
         qs[:, :NX] = self._qx2[:-1] * ref.state[:-1]
-        qp.q[qp.ix[-1]: qp.ix[-1] + NX] = self._qx2[-1] * ref.state[-1]
+        qp.q[qp.ix[-1] : qp.ix[-1] + NX] = self._qx2[-1] * ref.state[-1]
         if cfg.input_cost_about == "reference":
             self._u_ref = self._feedforward(ref)
             qs[:, NX:] = -2.0 * cfg.r * self._u_ref
@@ -235,14 +255,23 @@ class ShootingController:
         self._linearize()
         if cfg.stability_constraint and cfg.stability_row == "predicted":
             a_hat, _, _, _, _ = lyapunov.row_scalar(
-                self.X[0], ref.state[0, :4], ref.eta_dot[0], ref.eta_ddot[0], self._s, self._f,
-                cfg.alpha1, cfg.alpha2)
+                self.X[0],
+                ref.state[0, :4],
+                ref.eta_dot[0],
+                ref.eta_ddot[0],
+                self._s,
+                self._f,
+                cfg.alpha1,
+                cfg.alpha2,
+            )
             self._a_hat[:] = a_hat
-            self._u0_hat[:] = self.U[0]
+            self._a_hat_l = a_hat
+            self._u0_hat_l = self.U[0].tolist()
             # (1d) is homogeneous in z2: only the row's direction matters, so it enters the QP
             # normalized (a tiny |a| near perfect tracking would make the QP ill-conditioned)
             norm = float(np.sqrt(self._a_hat @ self._a_hat))
             self._a_hat_scale = 1.0 / norm if norm > 1e-12 else 0.0
+            self._a_hat_l1 = float(np.abs(self._a_hat).sum())
             qp.set_row(self._a_hat * self._a_hat_scale)
 
     def _linearize(self) -> Array:
@@ -272,7 +301,7 @@ class ShootingController:
         zs = self._stage_view(z)
         zs[:, :NX] = self.X[:-1]
         zs[:, NX:] = self.U
-        z[self.qp.ix[-1]: self.qp.ix[-1] + NX] = self.X[-1]
+        z[self.qp.ix[-1] : self.qp.ix[-1] + NX] = self.X[-1]
         return z
 
     def _align_yaw(self, x: Array) -> Array:
@@ -287,36 +316,56 @@ class ShootingController:
 
     # -- one QP solve at the measured state ----------------------------------------------------
     def _solve_at(self, x: Array, ref: ReferenceSamples) -> SolveOutcome:
-        """Set ``x_0`` and the stability row at the measured state ``x``, solve once."""
+        """Set ``x_0`` and the stability row at the measured state ``x``, solve once.
+
+        Feedback-phase code: 4-vectors are handled as Python floats (cheaper than numpy here)."""
         cfg = self.config
         qp = self.qp
-        a_l, b, v, h_l, vdot_l = lyapunov.row_scalar(
-            x, ref.state[0, :4], ref.eta_dot[0], ref.eta_ddot[0], self._s, self._f,
-            cfg.alpha1, cfg.alpha2)
-        a = np.array(a_l)
-        h = np.array(h_l)
-        feasible = -cfg.u_max * (abs(a_l[0]) + abs(a_l[1]) + abs(a_l[2]) + abs(a_l[3])) <= b
-        out = SolveOutcome(Status.NOT_SOLVED, Fallback.NONE, None, a, b, feasible, False, v, h, vdot_l)
+        a, b, v, h, vdot_l = lyapunov.row_scalar(
+            x,
+            ref.state[0, :4],
+            ref.eta_dot[0],
+            ref.eta_ddot[0],
+            self._s,
+            self._f,
+            cfg.alpha1,
+            cfg.alpha2,
+        )
+        feasible = -cfg.u_max * (abs(a[0]) + abs(a[1]) + abs(a[2]) + abs(a[3])) <= b
+        out = SolveOutcome(
+            Status.NOT_SOLVED, Fallback.NONE, None, a, b, feasible, False, v, h, vdot_l
+        )
         qp.lo[:NX] = x
         qp.hi[:NX] = x
         if cfg.stability_constraint:
             if cfg.stability_row == "measured":
-                norm = float(np.sqrt(a @ a))
+                norm = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3])
                 scale = 1.0 / norm if norm > 1e-12 else 0.0
-                qp.set_row(a * scale)
+                qp.set_row(np.array(a) * scale)
                 rhs = b * scale if scale else INF
                 slack_hi = 0.0
             else:  # predicted coefficients, first-order corrected right-hand side
                 scale = self._a_hat_scale
-                rhs = (b - float((a - self._a_hat) @ self._u0_hat)) * scale if scale else INF
-                slack_hi = INF  # the approximate row may be tighter than the exact one
+                ah, uh = self._a_hat_l, self._u0_hat_l
+                corr = (
+                    (a[0] - ah[0]) * uh[0]
+                    + (a[1] - ah[1]) * uh[1]
+                    + (a[2] - ah[2]) * uh[2]
+                    + (a[3] - ah[3]) * uh[3]
+                )
+                rhs = (b - corr) * scale if scale else INF
+                # hard unless the approximate row is infeasible in the box (closed form)
+                slack_hi = 0.0 if -cfg.u_max * self._a_hat_l1 * scale <= rhs else INF
             if feasible:
-                qp.hi[qp.row_stab], qp.hi[qp.row_slack] = rhs, slack_hi
+                qp.hi[qp.row_stab] = rhs
+                qp.hi[qp.row_slack] = slack_hi
             elif cfg.infeasible_policy == "soften":
-                qp.hi[qp.row_stab], qp.hi[qp.row_slack] = rhs, INF
+                qp.hi[qp.row_stab] = rhs
+                qp.hi[qp.row_slack] = INF
                 out.softened = True
             elif cfg.infeasible_policy == "drop":
-                qp.hi[qp.row_stab], qp.hi[qp.row_slack] = INF, 0.0
+                qp.hi[qp.row_stab] = INF
+                qp.hi[qp.row_slack] = 0.0
             else:
                 out.fallback = Fallback.STABILITY_ROW_INFEASIBLE
                 return out
@@ -331,49 +380,88 @@ class ShootingController:
         return out
 
     def _accept(self, sol: QpSolution) -> None:
+        """Store a QP solution as the new guess (``sol.z``/``sol.y`` are fresh arrays)."""
         z = sol.z
         zs = self._stage_view(z)
         self.X[:-1] = zs[:, :NX]
         self.U[:] = zs[:, NX:]
-        self.X[-1] = z[self.qp.ix[-1]: self.qp.ix[-1] + NX]
-        self.y = np.array(sol.y, dtype=float)
+        self.X[-1] = z[self.qp.ix[-1] : self.qp.ix[-1] + NX]
+        self.y = sol.y
 
-    def _fallback_u(self, h: Array) -> Array:
-        if np.isfinite(h).all():
-            return np.clip(h, -self.config.u_max, self.config.u_max)
-        return np.zeros(NU)
-
-    def _finish(self, x: Array, t: float, ref: ReferenceSamples, out: SolveOutcome, prep_s: float,
-                t_start: float, qp_iter: int, sqp_iter: int) -> StepResult:
+    def _finish(
+        self,
+        x: Array,
+        t: float,
+        ref: ReferenceSamples,
+        out: SolveOutcome,
+        prep_s: float,
+        t_start: float,
+        qp_iter: int,
+        sqp_iter: int,
+    ) -> StepResult:
         """Turn a solve outcome into ``u_0`` (clipped, projected onto the row) or a fallback."""
         cfg = self.config
+        umax = cfg.u_max
         projected = False
         a, b = out.a, out.b
         ok = out.fallback is Fallback.NONE
         if ok:
             assert out.solution is not None
             self._accept(out.solution)
-            u0 = np.minimum(np.maximum(self.U[0], -cfg.u_max), cfg.u_max)
-            if cfg.stability_constraint and out.feasible and float(a @ u0) > b:
-                u0 = lyapunov.project_box_halfspace(u0, a, b, cfg.u_max)
+            u = [min(umax, max(-umax, c)) for c in self.U[0].tolist()]
+            if (
+                cfg.stability_constraint
+                and out.feasible
+                and (a[0] * u[0] + a[1] * u[1] + a[2] * u[2] + a[3] * u[3] > b)
+            ):
+                u = lyapunov.project_box_halfspace(np.array(u), np.array(a), b, umax).tolist()
                 projected = True
         else:
-            u0 = self._fallback_u(out.h)
+            # fallback: saturated h(x); where the row is feasible, projected onto it, so (1d)
+            # holds for the fallback too (clipping alone can break it)
+            h = out.h
+            if all(math.isfinite(c) for c in h):
+                u = [min(umax, max(-umax, c)) for c in h]
+                if (
+                    cfg.stability_constraint
+                    and out.feasible
+                    and (a[0] * u[0] + a[1] * u[1] + a[2] * u[2] + a[3] * u[3] > b)
+                ):
+                    u = lyapunov.project_box_halfspace(np.array(u), np.array(a), b, umax).tolist()
+                    projected = True
+            else:
+                u = [0.0, 0.0, 0.0, 0.0]
             # a sane guess for the next step: roll out the fallback policy from here
             self._rollout_guess(x, ref)
         self._t_solution = t
-        # V_dot(x, u0) = V_dot(x, h) + (b - a.u0)... written from (C11): the row is a.u - b
-        vd = out.vdot_lbsc + float(a @ u0) - b
-        au = float(a @ u0)
-        active = cfg.stability_constraint and abs(au - b) <= 1e-6 * (1.0 + abs(b))
-        stab = StabilityInfo(cfg.stability_constraint, out.feasible, active, out.softened,
-                             projected, out.v, vd, out.vdot_lbsc)
+        au = a[0] * u[0] + a[1] * u[1] + a[2] * u[2] + a[3] * u[3]
+        # V_dot(x, u0) of (C11) = V_dot(x, h(x)) + (a.u0 - b)
+        vd = out.vdot_lbsc + au - b
+        # active: on the row up to the QP tolerance, relative to the row's own scale
+        scale_row = abs(a[0]) + abs(a[1]) + abs(a[2]) + abs(a[3]) + abs(b)
+        active = cfg.stability_constraint and au - b >= -1e-4 * scale_row
+        stab = StabilityInfo(
+            cfg.stability_constraint,
+            out.feasible,
+            active,
+            out.softened,
+            projected,
+            out.v,
+            vd,
+            out.vdot_lbsc,
+        )
         fb_s = time.perf_counter() - t_start
         return StepResult(
-            u0=u0, status=out.status, fallback=out.fallback,
-            x_pred=self.X.copy() if ok else None, u_pred=self.U.copy() if ok else None,
-            qp_iterations=qp_iter, sqp_iterations=sqp_iter,
-            timing=Timing(prep_s, fb_s, prep_s + fb_s), stability=stab, t_s=t,
+            u0=np.array(u),
+            status=out.status,
+            fallback=out.fallback,
+            x_pred=self.X.copy() if ok else None,
+            u_pred=self.U.copy() if ok else None,
+            qp_iterations=qp_iter,
+            sqp_iterations=sqp_iter,
+            timing=Timing(prep_s, fb_s, prep_s + fb_s),
+            stability=stab,
+            t_s=t,
         )
 
     def _invalid(self, t: float, prep_s: float, t_start: float) -> StepResult:
@@ -381,18 +469,37 @@ class ShootingController:
         self.reset()
         u0 = np.zeros(NU)
         fb_s = time.perf_counter() - t_start
-        stab = StabilityInfo(self.config.stability_constraint, False, False, False, False,
-                             math.nan, math.nan, math.nan)
-        return StepResult(u0, Status.INVALID_MEASUREMENT, Fallback.INVALID_MEASUREMENT, None, None,
-                          0, 0, Timing(prep_s, fb_s, prep_s + fb_s), stab, t)
+        stab = StabilityInfo(
+            self.config.stability_constraint,
+            False,
+            False,
+            False,
+            False,
+            math.nan,
+            math.nan,
+            math.nan,
+        )
+        return StepResult(
+            u0,
+            Status.INVALID_MEASUREMENT,
+            Fallback.INVALID_MEASUREMENT,
+            None,
+            None,
+            0,
+            0,
+            Timing(prep_s, fb_s, prep_s + fb_s),
+            stab,
+            t,
+        )
 
     # -- diagnostics ------------------------------------------------------------------------------
     def kkt_residual(self, x: Array, t: float) -> float:
-        """KKT residual of the nonlinear problem at the current guess and duals (inf-norm).
+        """Relative KKT residual of the nonlinear problem at the current guess and duals.
 
-        Primal: initial-value and dynamics defects, box and row violation; dual:
-        ``grad J + J_c' y`` with the exact constraint Jacobian at the guess; and
-        complementarity of the duals with the bounds.
+        Primal: initial-value and dynamics defects, box and row violation (relative to
+        ``max(1, |Az|_inf)``); dual: ``grad J + J_c' y`` with the exact constraint Jacobian at
+        the guess, and complementarity of the duals with the bounds (relative to
+        ``max(1, |Pz|, |q|, |A'y|)``, as OSQP scales its residuals). Inf-norms.
         """
         if not self.initialized or self.y is None:
             return math.inf
@@ -400,21 +507,49 @@ class ShootingController:
         ref = self.reference.sample(t + self._stage_times, psi_hint=float(self.X[0, 3]))
         self._fill(ref)
         qp = self.qp
-        lt = lyapunov.terms(x, ref.state[0, :4].copy(), ref.eta_dot[0], ref.eta_ddot[0],
-                            self._s, self._f, self.config.alpha1, self.config.alpha2)
+        lt = lyapunov.terms(
+            x,
+            ref.state[0, :4].copy(),
+            ref.eta_dot[0],
+            ref.eta_ddot[0],
+            self._s,
+            self._f,
+            self.config.alpha1,
+            self.config.alpha2,
+        )
         a, b = lyapunov.stability_row(x, lt, self._s, self._f)
         qp.lo[:NX] = qp.hi[:NX] = x
-        if self.config.stability_constraint:
-            qp.set_row(a)
-            qp.hi[qp.row_stab] = b
+        if self.config.stability_constraint:  # normalized, as in the QP (the duals refer to it)
+            norm = float(np.sqrt(a @ a))
+            scale = 1.0 / norm if norm > 1e-12 else 0.0
+            qp.set_row(a * scale)
+            qp.hi[qp.row_stab] = b * scale if scale else INF
+            qp.hi[qp.row_slack] = 0.0
         z = self._z_guess()
         y = self.y
         px = qp.P @ z + qp.P.T @ z - qp.P.diagonal() * z
-        stat = np.abs(px + qp.q + qp.A.T @ y)
+        aty = qp.A.T @ y
+        stat = np.abs(px + qp.q + aty)
         stat[qp.slack] = 0.0  # slack is fixed at 0 when the row is hard
+        finite_q = np.abs(np.where(np.abs(qp.q) < INF, qp.q, 0.0))
+        stat_scale = max(
+            1.0, float(np.abs(px).max()), float(finite_q.max()), float(np.abs(aty).max())
+        )
         az = qp.A @ z
         primal = np.maximum(az - qp.hi, qp.lo - az).clip(min=0.0)
-        defects = self.X[1:] - rk4(self.X[:-1], self.U, self._dt, self._s, self._f, self.config.model_substeps)
-        comp = np.maximum(np.minimum(np.maximum(y, 0), np.abs(qp.hi - az)),
-                          np.minimum(np.maximum(-y, 0), np.abs(az - qp.lo)))
-        return float(max(stat.max(), primal.max(), np.abs(defects).max(), comp.max()))
+        defects = self.X[1:] - rk4(
+            self.X[:-1], self.U, self._dt, self._s, self._f, self.config.model_substeps
+        )
+        comp = np.maximum(
+            np.minimum(np.maximum(y, 0), np.abs(qp.hi - az)),
+            np.minimum(np.maximum(-y, 0), np.abs(az - qp.lo)),
+        )
+        primal_scale = max(1.0, float(np.abs(az).max()))
+        return float(
+            max(
+                stat.max() / stat_scale,
+                primal.max() / primal_scale,
+                np.abs(defects).max() / primal_scale,
+                comp.max() / stat_scale,
+            )
+        )

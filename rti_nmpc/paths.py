@@ -102,8 +102,12 @@ class Circle(Path):
         return out
 
     def to_mapping(self) -> dict[str, Any]:
-        return {"kind": self.kind, "radius_m": self.radius_m, "center_m": list(self.center_m),
-                "z_amplitude_m": self.z_amplitude_m}
+        return {
+            "kind": self.kind,
+            "radius_m": self.radius_m,
+            "center_m": list(self.center_m),
+            "z_amplitude_m": self.z_amplitude_m,
+        }
 
 
 @dataclass(frozen=True)
@@ -117,7 +121,9 @@ class Sine(Path):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "amplitude_m", _finite("amplitude_m", self.amplitude_m))
-        object.__setattr__(self, "wavenumber", _finite("wavenumber", self.wavenumber, positive=True))
+        object.__setattr__(
+            self, "wavenumber", _finite("wavenumber", self.wavenumber, positive=True)
+        )
         object.__setattr__(self, "origin_m", _vec3("origin_m", self.origin_m))
 
     def derivatives(self, theta: Array) -> Array:
@@ -130,8 +136,12 @@ class Sine(Path):
         return out
 
     def to_mapping(self) -> dict[str, Any]:
-        return {"kind": self.kind, "amplitude_m": self.amplitude_m, "wavenumber": self.wavenumber,
-                "origin_m": list(self.origin_m)}
+        return {
+            "kind": self.kind,
+            "amplitude_m": self.amplitude_m,
+            "wavenumber": self.wavenumber,
+            "origin_m": list(self.origin_m),
+        }
 
 
 @dataclass(frozen=True)
@@ -172,7 +182,9 @@ class Helix(Path):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "radius_m", _finite("radius_m", self.radius_m, positive=True))
-        object.__setattr__(self, "pitch_m_per_rad", _finite("pitch_m_per_rad", self.pitch_m_per_rad))
+        object.__setattr__(
+            self, "pitch_m_per_rad", _finite("pitch_m_per_rad", self.pitch_m_per_rad)
+        )
         object.__setattr__(self, "center_m", _vec3("center_m", self.center_m))
 
     def derivatives(self, theta: Array) -> Array:
@@ -186,8 +198,12 @@ class Helix(Path):
         return out
 
     def to_mapping(self) -> dict[str, Any]:
-        return {"kind": self.kind, "radius_m": self.radius_m,
-                "pitch_m_per_rad": self.pitch_m_per_rad, "center_m": list(self.center_m)}
+        return {
+            "kind": self.kind,
+            "radius_m": self.radius_m,
+            "pitch_m_per_rad": self.pitch_m_per_rad,
+            "center_m": list(self.center_m),
+        }
 
 
 @dataclass(frozen=True)
@@ -212,7 +228,11 @@ class Lemniscate(Path):
         return out
 
     def to_mapping(self) -> dict[str, Any]:
-        return {"kind": self.kind, "half_width_m": self.half_width_m, "center_m": list(self.center_m)}
+        return {
+            "kind": self.kind,
+            "half_width_m": self.half_width_m,
+            "center_m": list(self.center_m),
+        }
 
 
 @dataclass(frozen=True)
@@ -278,8 +298,11 @@ def path_from_mapping(table: Mapping[str, Any]) -> Path:
     allowed = [f.name for f in cls.__dataclass_fields__.values() if f.init]  # type: ignore[attr-defined]
     for key in params:
         if key not in allowed:
-            raise ConfigError(f"path.{key}", params[key],
-                              f"unknown key for kind {kind!r}; allowed: {', '.join(allowed)}")
+            raise ConfigError(
+                f"path.{key}",
+                params[key],
+                f"unknown key for kind {kind!r}; allowed: {', '.join(allowed)}",
+            )
     if "points_m" in params:
         params["points_m"] = tuple(tuple(p) for p in params["points_m"])
     for key in ("center_m", "origin_m", "start_m", "direction"):

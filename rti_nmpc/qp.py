@@ -32,8 +32,9 @@ INF = 1e30  # OSQP_INFTY
 STAGE = NX + NU
 
 
-def _csc_with_map(rows: NDArray[np.int64], cols: NDArray[np.int64], shape: tuple[int, int]
-                  ) -> tuple[sp.csc_matrix, NDArray[np.int64]]:
+def _csc_with_map(
+    rows: NDArray[np.int64], cols: NDArray[np.int64], shape: tuple[int, int]
+) -> tuple[sp.csc_matrix, NDArray[np.int64]]:
     """CSC matrix of the given (unique) entries and, per entry, its position in ``data``."""
     ids = np.arange(1, rows.size + 1, dtype=float)
     m = sp.coo_matrix((ids, (rows, cols)), shape=shape).tocsc()
@@ -66,8 +67,14 @@ class ShootingQp:
         settings: OSQP settings.
     """
 
-    def __init__(self, n_stages: int, a_pattern: NDArray[np.bool_], b_pattern: NDArray[np.bool_],
-                 obstacle_stages: NDArray[np.int64], settings: OsqpSettings) -> None:
+    def __init__(
+        self,
+        n_stages: int,
+        a_pattern: NDArray[np.bool_],
+        b_pattern: NDArray[np.bool_],
+        obstacle_stages: NDArray[np.int64],
+        settings: OsqpSettings,
+    ) -> None:
         n_ = n_stages
         self.n_stages = n_
         self.nz = STAGE * n_ + NX + 1
@@ -87,8 +94,9 @@ class ShootingQp:
         p_rows = np.concatenate([diag, self.ix[obs]])
         p_cols = np.concatenate([diag, self.ix[obs] + 1])
         self.P, p_pos = _csc_with_map(p_rows, p_cols, (self.nz, self.nz))
+        self._p_rows, self._p_cols = self._data_coords(self.P)
         self.p_pos_diag = p_pos[: diag.size]
-        self.p_pos_xy = p_pos[diag.size:]
+        self.p_pos_xy = p_pos[diag.size :]
         self.obstacle_stages = obs
 
         # ---- A ----
@@ -109,7 +117,9 @@ class ShootingQp:
             return slice(start, start + rows[-1].size)
 
         add(np.arange(NX), np.arange(NX), 1.0)  # x_0
-        add(self.row_dyn[:, None] + np.arange(NX), self.ix[1:, None] + np.arange(NX), 1.0)  # x_{i+1}
+        add(
+            self.row_dyn[:, None] + np.arange(NX), self.ix[1:, None] + np.arange(NX), 1.0
+        )  # x_{i+1}
         sl_a = add(self.row_dyn[:, None] + ar, self.ix[:-1, None] + ac, 0.0)  # -A_i
         sl_b = add(self.row_dyn[:, None] + br, self.iu[:, None] + bc, 0.0)  # -B_i
         add(self.row_box[:, None] + np.arange(NU), self.iu[:, None] + np.arange(NU), 1.0)
@@ -120,6 +130,7 @@ class ShootingQp:
         r_all, c_all = np.concatenate(rows), np.concatenate(cols)
         self.A, a_pos = _csc_with_map(r_all, c_all, (self.m, self.nz))
         self.A.data[a_pos] = np.concatenate(vals)
+        self._a_rows_all, self._a_cols_all = self._data_coords(self.A)
         self.a_pos_dyn_a = a_pos[sl_a]
         self.a_pos_dyn_b = a_pos[sl_b]
         self.a_pos_row = a_pos[sl_row]
@@ -135,6 +146,12 @@ class ShootingQp:
         self.setup_count = 0
         self._p_dirty = True
         self._a_dirty = True
+
+    @staticmethod
+    def _data_coords(m: sp.csc_matrix) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Row and column of every entry of ``m.data``."""
+        cols = np.repeat(np.arange(m.shape[1]), np.diff(m.indptr))
+        return m.indices.astype(np.int64), cols.astype(np.int64)
 
     # ---- value setters ---------------------------------------------------------------------
     def set_dynamics(self, a_mats: Array, b_mats: Array) -> None:
@@ -167,9 +184,66 @@ class ShootingQp:
         self._p_dirty = True
 
     # ---- solve -----------------------------------------------------------------------------
+    def _equilibrate(self) -> None:
+        """Fixed Ruiz equilibration of the KKT matrix, computed once from the first QP.
+
+        OSQP recomputes its own scaling on every matrix update (which costs more than the
+        factorization at these sizes), so we scale once ourselves and run OSQP unscaled:
+        ``P^ = c D P D``, ``q^ = c D q``, ``A^ = E A D``, ``l^, u^ = E l, E u``,
+        ``z = D z^``, ``y = E y^ / c``."""
+        n, m = self.nz, self.m
+        d = np.ones(n)
+        e = np.ones(m)
+        p_full = (self.P + sp.triu(self.P, 1).T).tocsc()
+        a = self.A.tocsc()
+        for _ in range(self.settings.scaling):
+            ps = sp.diags(d) @ p_full @ sp.diags(d)
+            as_ = sp.diags(e) @ a @ sp.diags(d)
+            col = np.maximum(
+                abs(ps).max(axis=0).toarray().ravel(), abs(as_).max(axis=0).toarray().ravel()
+            )
+            row = abs(as_).max(axis=1).toarray().ravel()
+            col = np.where(col < 1e-4, 1.0, col)
+            row = np.where(row < 1e-4, 1.0, row)
+            d = np.clip(d / np.sqrt(col), 1e-4, 1e4)
+            e = np.clip(e / np.sqrt(row), 1e-4, 1e4)
+        ps = sp.diags(d) @ p_full @ sp.diags(d)
+        pcol = abs(ps).max(axis=0).toarray().ravel()
+        qn = float(np.abs(d * self.q).max()) if n else 1.0
+        c = 1.0 / max(float(pcol.mean()), qn, 1e-4)
+        c = min(max(c, 1e-4), 1e4)
+        self.scale_d, self.scale_e, self.scale_c = d, e, c
+        pr, pc = self._p_rows, self._p_cols
+        ar, ac = self._a_rows_all, self._a_cols_all
+        self._s_px = c * d[pr] * d[pc]
+        self._s_ax = e[ar] * d[ac]
+        self._s_q = c * d
+        self._s_z = d
+        self._s_y = e / c
+        self._ps = sp.csc_matrix(
+            (self.Px * self._s_px, self.P.indices, self.P.indptr), shape=self.P.shape
+        )
+        self._as = sp.csc_matrix(
+            (self.Ax * self._s_ax, self.A.indices, self.A.indptr), shape=self.A.shape
+        )
+        self._qs = np.empty(n)
+        self._los = np.empty(m)
+        self._his = np.empty(m)
+
+    def _scaled_vectors(self) -> None:
+        np.multiply(self.q, self._s_q, out=self._qs)
+        np.multiply(self.lo, self.scale_e, out=self._los)
+        np.multiply(self.hi, self.scale_e, out=self._his)
+        np.maximum(self._los, -INF, out=self._los)
+        np.minimum(self._his, INF, out=self._his)
+
     def _setup(self) -> None:
+        self._equilibrate()
+        self._scaled_vectors()
         solver = osqp.OSQP()
-        solver.setup(self.P, self.q, self.A, self.lo, self.hi, **self.settings.as_osqp_kwargs())
+        kwargs = self.settings.as_osqp_kwargs()
+        kwargs["scaling"] = 0  # see _equilibrate
+        solver.setup(self._ps, self._qs, self._as, self._los, self._his, **kwargs)
         self._solver = solver
         raw = getattr(solver, "_solver", None)
         # fast path: the extension object (skips per-call Python bookkeeping of osqp.OSQP)
@@ -179,14 +253,15 @@ class ShootingQp:
         self._p_dirty = self._a_dirty = False
 
     def warm_start(self, z: Array, y: Array | None) -> None:
-        """Warm-start OSQP with primal ``z`` and dual ``y`` (zeros if None)."""
+        """Warm-start OSQP with primal ``z`` and dual ``y`` (zeros if None), unscaled."""
         if self._solver is None:
             return
-        yy = np.zeros(self.m) if y is None else y
+        zs = z / self._s_z
+        ys = np.zeros(self.m) if y is None else y / self._s_y
         if self._raw is not None:
-            self._raw.warm_start(z, yy)  # type: ignore[attr-defined]
+            self._raw.warm_start(zs, ys)  # type: ignore[attr-defined]
         else:
-            self._solver.warm_start(x=z, y=yy)
+            self._solver.warm_start(x=zs, y=ys)
 
     def push_matrices(self) -> None:
         """Send changed ``P``/``A`` values to OSQP now (this refactorizes the KKT system).
@@ -198,8 +273,8 @@ class ShootingQp:
             return
         if not (self._p_dirty or self._a_dirty):
             return
-        px = self.Px if self._p_dirty else None
-        ax = self.Ax if self._a_dirty else None
+        px = np.multiply(self.Px, self._s_px, out=self._ps.data) if self._p_dirty else None
+        ax = np.multiply(self.Ax, self._s_ax, out=self._as.data) if self._a_dirty else None
         if self._raw is not None:
             self._raw.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=None)  # type: ignore[attr-defined]
         else:
@@ -212,14 +287,17 @@ class ShootingQp:
         self._p_dirty = self._a_dirty = False
 
     def solve(self) -> QpSolution:
-        """Push the current vectors (and any changed matrix values) into OSQP, solve once."""
+        """Push the current vectors (and any changed matrix values) into OSQP, solve once.
+
+        Returns the unscaled primal ``z`` and dual ``y`` (fresh arrays)."""
         if self._solver is None:
             self._setup()
         else:
+            self._scaled_vectors()
             if self._raw is not None:
-                self._raw.update_data_vec(q=self.q, l=self.lo, u=self.hi)  # type: ignore[attr-defined]
+                self._raw.update_data_vec(q=self._qs, l=self._los, u=self._his)  # type: ignore[attr-defined]
             else:
-                self._solver.update(q=self.q, l=self.lo, u=self.hi)
+                self._solver.update(q=self._qs, l=self._los, u=self._his)
             if self._p_dirty or self._a_dirty:
                 self.push_matrices()
         if self._raw is not None:
@@ -227,10 +305,14 @@ class ShootingQp:
             raw.solve()  # type: ignore[attr-defined]
             info = raw.info  # type: ignore[attr-defined]
             sol = raw.solution  # type: ignore[attr-defined]
-            return QpSolution(int(info.status_val), int(info.iter), sol.x, sol.y)
-        assert self._solver is not None
-        res = self._solver.solve(raise_error=False)
-        return QpSolution(int(res.info.status_val), int(res.info.iter), res.x, res.y)
+            status, iters, zs, ys = info.status_val, info.iter, sol.x, sol.y
+        else:
+            assert self._solver is not None
+            res = self._solver.solve(raise_error=False)
+            status, iters, zs, ys = res.info.status_val, res.info.iter, res.x, res.y
+        zs *= self._s_z
+        ys *= self._s_y
+        return QpSolution(int(status), int(iters), zs, ys)
 
     def matrices(self) -> tuple[sp.csc_matrix, Array, sp.csc_matrix, Array, Array]:
         """Copies of ``(P, q, A, l, u)`` as currently filled (P upper triangular)."""

@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from numpy.typing import NDArray
 
 from .errors import ConfigError
@@ -37,7 +38,8 @@ class ReferenceSamples:
 
     Attributes:
         t_s: sample times, s.
-        state: ``x_r`` (M, 8): position m (z up), yaw rad (unwrapped), body velocities m/s, yaw rate rad/s.
+        state: ``x_r`` (M, 8): position m (z up), yaw rad (unwrapped), body velocities m/s,
+            yaw rate rad/s.
         eta_dot: ``[x_r', y_r', z_r', r_r]`` (M, 4), inertial m/s and rad/s.
         eta_ddot: ``[x_r'', y_r'', z_r'', r_r']`` (M, 4), m/s^2 and rad/s^2.
         vb_dot: time derivative of ``[u_r, v_r, w_r, r_r]`` (M, 4).
@@ -74,11 +76,11 @@ class Reference:
         self.t0_s = float(t0_s)
         self.speed_eps_m_s = float(speed_eps_m_s)
 
-    def theta(self, t_s: Array | float) -> Array:
+    def theta(self, t_s: npt.ArrayLike) -> Array:
         """Path parameter at time ``t_s``."""
         return self.v_t * (np.asarray(t_s, dtype=float) - self.t0_s)
 
-    def sample(self, t_s: Array | float, psi_hint: float | None = None) -> ReferenceSamples:
+    def sample(self, t_s: npt.ArrayLike, psi_hint: float | None = None) -> ReferenceSamples:
         """Reference at the (increasing) times ``t_s``.
 
         ``psi_hint``: yaw (rad) the first sample's ``psi_r`` is made continuous with (a

@@ -78,7 +78,7 @@ class StabilityInfo:
     Attributes:
         enabled: the row is part of the problem.
         feasible: the row is satisfiable inside the input box (closed-form test).
-        active: the applied ``u_0`` lies on the row (within 1e-6 relative).
+        active: the applied ``u_0`` lies on the row (within 1e-4 of the row's scale).
         softened: the row was infeasible and solved with a penalized slack.
         projected: ``u_0`` was projected onto the row and box after the solve.
         v: Lyapunov function V at the measured state.

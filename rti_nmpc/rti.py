@@ -78,7 +78,9 @@ class RtiController(ShootingController):
         xa = self._align_yaw(xa)
         if self._prepared_t is None or self._prepared_t != tt or self._ref is None:
             if not self.initialized:
-                self._rollout_guess(xa, self.reference.sample(tt + self._stage_times, psi_hint=float(xa[3])))
+                self._rollout_guess(
+                    xa, self.reference.sample(tt + self._stage_times, psi_hint=float(xa[3]))
+                )
                 self._t_solution = tt
             else:
                 k = round((tt - self._t_solution) / self._dt)

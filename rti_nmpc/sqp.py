@@ -25,8 +25,14 @@ from .vehicle import Vehicle
 Array = NDArray[np.float64]
 
 #: OSQP settings accurate enough for a converged reference solution.
-TIGHT_OSQP = OsqpSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=50000, time_limit_s=0.0,
-                          polishing=True, check_termination=25)
+TIGHT_OSQP = OsqpSettings(
+    eps_abs=1e-10,
+    eps_rel=1e-10,
+    max_iter=50000,
+    time_limit_s=0.0,
+    polishing=True,
+    check_termination=25,
+)
 
 
 class SqpController(ShootingController):
@@ -40,9 +46,15 @@ class SqpController(ShootingController):
         qp_settings: OSQP settings for the inner QPs (default: :data:`TIGHT_OSQP`).
     """
 
-    def __init__(self, vehicle: Vehicle, reference: Reference, config: NmpcConfig | None = None,
-                 max_iterations: int = 50, tol: float = 1e-9,
-                 qp_settings: OsqpSettings | None = None) -> None:
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        reference: Reference,
+        config: NmpcConfig | None = None,
+        max_iterations: int = 50,
+        tol: float = 1e-9,
+        qp_settings: OsqpSettings | None = None,
+    ) -> None:
         cfg = config if config is not None else NmpcConfig()
         cfg = replace(cfg, osqp=qp_settings if qp_settings is not None else TIGHT_OSQP)
         super().__init__(vehicle, reference, cfg)
@@ -59,7 +71,9 @@ class SqpController(ShootingController):
         j += float(np.sum(cfg.r * eu * eu))
         if self._obstacles is not None:
             j += float(self._obstacles.evaluate(self.X[:-1, :2])[0].sum())
-        defects = self.X[1:] - rk4(self.X[:-1], self.U, self._dt, self._s, self._f, cfg.model_substeps)
+        defects = self.X[1:] - rk4(
+            self.X[:-1], self.U, self._dt, self._s, self._f, cfg.model_substeps
+        )
         return j + nu * (float(np.abs(defects).sum()) + float(np.abs(self.X[0] - x).sum()))
 
     def step(self, x: Array, t: float) -> StepResult:
@@ -70,11 +84,15 @@ class SqpController(ShootingController):
             return self._invalid(t, 0.0, t_start)
         xa = self._align_yaw(xa)
         if not self.initialized:
-            self._rollout_guess(xa, self.reference.sample(t + self._stage_times, psi_hint=float(xa[3])))
+            self._rollout_guess(
+                xa, self.reference.sample(t + self._stage_times, psi_hint=float(xa[3]))
+            )
         else:
             k = round((t - self._t_solution) / self._dt)
             if k < 0 or k > self.n_stages:
-                self._rollout_guess(xa, self.reference.sample(t + self._stage_times, psi_hint=float(xa[3])))
+                self._rollout_guess(
+                    xa, self.reference.sample(t + self._stage_times, psi_hint=float(xa[3]))
+                )
             elif k > 0:
                 self._shift(k)
         ref = self._sample_reference(t)

@@ -46,7 +46,8 @@ def check_keys(table: Mapping[str, Any], allowed: Iterable[str], where: str, sou
     if unknown:
         raise FileFormatError(
             source,
-            f"unknown key {unknown[0]!r} in [{where}]; allowed keys: {', '.join(sorted(allowed_set))}",
+            f"unknown key {unknown[0]!r} in [{where}]; "
+            f"allowed keys: {', '.join(sorted(allowed_set))}",
         )
 
 

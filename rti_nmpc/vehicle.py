@@ -34,7 +34,7 @@ def _four_positive(name: str, values: Sequence[float]) -> tuple[float, float, fl
         raise ConfigError(name, values, "give four numbers, one per axis (u, v, w, r)") from None
     if len(arr) != 4:
         raise ConfigError(name, values, "give exactly four numbers, one per axis (u, v, w, r)")
-    for axis, v in zip(AXES, arr):
+    for axis, v in zip(AXES, arr, strict=True):
         if not math.isfinite(v) or v <= 0.0:
             raise ConfigError(f"{name}[{axis}]", v, "must be a finite number > 0")
     return (arr[0], arr[1], arr[2], arr[3])
@@ -84,7 +84,7 @@ class Vehicle:
     def with_gain_error(self, factor: float | Sequence[float]) -> Vehicle:
         """Copy with every gain multiplied by ``factor`` (scalar or per axis), e.g. 1.3."""
         f = np.broadcast_to(np.asarray(factor, dtype=float), (4,))
-        g = tuple(float(k * e) for k, e in zip(self.gain, f))
+        g = tuple(float(k * e) for k, e in zip(self.gain, f, strict=True))
         return Vehicle(self.name, g, self.tau_s, self.input_scale, self.delay_s, self.description)  # type: ignore[arg-type]
 
     # -- constructors ---------------------------------------------------------------------
