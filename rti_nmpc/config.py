@@ -16,6 +16,7 @@ from .obstacle import Obstacle, ObstacleCost, ObstacleForm, obstacles_from_list
 InfeasiblePolicy = Literal["soften", "fallback", "drop"]
 InputCostAbout = Literal["zero", "reference"]
 RowEvaluation = Literal["predicted", "measured"]
+Kernels = Literal["auto", "numba", "numpy"]
 
 
 def _diag(name: str, value: Sequence[float], n: int, strictly_positive: bool) -> tuple[float, ...]:
@@ -150,6 +151,8 @@ class NmpcConfig:
         obstacles: obstacle list (centres and safety radii r_s).
         obstacle_weight, obstacle_steepness_per_m, obstacle_form: lambda, k, form.
         model_substeps: RK4 steps per sample in the prediction model.
+        kernels: hot-path implementation: ``"numba"`` (compiled, needs the ``fast`` extra),
+            ``"numpy"`` (vectorized numpy), ``"auto"`` (numba when installed). Same numbers.
         osqp: solver settings.
     """
 
@@ -172,6 +175,7 @@ class NmpcConfig:
     obstacle_steepness_per_m: float = 5.0
     obstacle_form: ObstacleForm = "logistic"
     model_substeps: int = 1
+    kernels: Kernels = "auto"
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
     def __post_init__(self) -> None:
@@ -208,6 +212,17 @@ class NmpcConfig:
         object.__setattr__(self, "obstacles", obstacles_from_list(self.obstacles))
         if not isinstance(self.model_substeps, int) or not 1 <= self.model_substeps <= 20:
             raise ConfigError("model_substeps", self.model_substeps, "give a whole number in 1..20")
+        if self.kernels not in ("auto", "numba", "numpy"):
+            raise ConfigError("kernels", self.kernels, "use 'auto', 'numba' or 'numpy'")
+        if self.kernels == "numba":
+            from .kernels import HAVE_NUMBA
+
+            if not HAVE_NUMBA:
+                raise ConfigError(
+                    "kernels",
+                    self.kernels,
+                    "numba is not installed: pip install 'rti-nmpc[fast]' or use 'auto'",
+                )
         if not isinstance(self.osqp, OsqpSettings):
             raise ConfigError("osqp", self.osqp, "give an OsqpSettings")
         # validate the obstacle parameters eagerly

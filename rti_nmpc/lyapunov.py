@@ -117,11 +117,46 @@ def project_box_halfspace(u: Array, a: Array, b: float, u_max: float) -> Array:
     ``v(lam) = clip(u - lam a)`` and ``a.v(lam)`` is non-increasing in ``lam >= 0`` and
     piecewise linear, so the exact multiplier is found between consecutive breakpoints
     (the KKT conditions of the projection). If the set is empty the result is the box point
-    minimizing ``a.v``. Plain floats: this runs in the feedback phase.
+    reached when every coordinate has hit its bound (it minimizes ``a.v`` over the box).
     """
-    ul = [float(v) for v in u]
-    al = [float(v) for v in a]
+    return np.array(project_list([float(v) for v in u], [float(v) for v in a], float(b), u_max))
+
+
+def project_list(ul: list[float], al: list[float], b: float, u_max: float) -> list[float]:
+    """:func:`project_box_halfspace` on plain float lists (the feedback phase's version)."""
     n = len(ul)
+    v0 = [min(u_max, max(-u_max, c)) for c in ul]
+    g_lo = -b
+    for i in range(n):
+        g_lo += al[i] * v0[i]
+    if g_lo <= 0.0:
+        return v0
+    # fast path (a small violation, the usual case after an OSQP solve): the root lies on the
+    # first linear piece, along which the coordinates free at lam = 0+ move along -a
+    inside = True
+    slope = 0.0
+    first_bp = math.inf
+    for i in range(n):
+        ai, ui = al[i], ul[i]
+        if ui < -u_max or ui > u_max:
+            inside = False
+            break
+        if ai > 0.0:
+            if ui <= -u_max:
+                continue
+            bp = (ui + u_max) / ai
+        elif ai < 0.0:
+            if ui >= u_max:
+                continue
+            bp = (ui - u_max) / ai
+        else:
+            continue
+        slope += ai * ai
+        first_bp = min(first_bp, bp)
+    if inside and slope > 0.0:
+        lam = g_lo / slope
+        if lam <= first_bp:
+            return [min(u_max, max(-u_max, ul[i] - lam * al[i])) for i in range(n)]
 
     def clip_at(lam: float) -> list[float]:
         return [min(u_max, max(-u_max, ul[i] - lam * al[i])) for i in range(n)]
@@ -129,17 +164,13 @@ def project_box_halfspace(u: Array, a: Array, b: float, u_max: float) -> Array:
     def g(v: list[float]) -> float:
         return sum(al[i] * v[i] for i in range(n)) - b
 
-    v0 = clip_at(0.0)
-    g_lo = g(v0)
-    if g_lo <= 0.0:
-        return np.array(v0)
     bps = sorted(
         {
             bp
             for i in range(n)
-            if al[i] != 0.0
+            if abs(al[i]) > 1e-200  # (a subnormal coefficient never reaches a bound)
             for bp in ((ul[i] - u_max) / al[i], (ul[i] + u_max) / al[i])
-            if bp > 0.0
+            if 0.0 < bp < math.inf
         }
     )
     lo = 0.0
@@ -147,9 +178,9 @@ def project_box_halfspace(u: Array, a: Array, b: float, u_max: float) -> Array:
         g_hi = g(clip_at(hi))
         if g_hi <= 0.0:
             lam = lo + (hi - lo) * g_lo / (g_lo - g_hi) if g_lo != g_hi else hi
-            return np.array(clip_at(lam))
+            return clip_at(lam)
         lo, g_lo = hi, g_hi
-    return np.array(clip_at(lo))
+    return clip_at(lo)
 
 
 def vdot_bound_condition(

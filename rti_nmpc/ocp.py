@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from . import lyapunov
+from . import kernels, lyapunov
 from .config import NmpcConfig
 from .model import NU, NX, StructuredRk4, rk4, rk4_with_jacobians
 from .qp import INF, QpSolution, ShootingQp
@@ -76,7 +76,19 @@ class ShootingController:
         obs_stages = np.arange(n_) if self._obstacles is not None else np.zeros(0, dtype=np.int64)
         self.qp = ShootingQp(n_, a_pat, b_pat, obs_stages, self._qp_settings())
         qp = self.qp
+        qp.use_kernels = cfg.kernels == "numba" or (cfg.kernels == "auto" and kernels.HAVE_NUMBA)
         self._model = StructuredRk4(cfg.dt_s, self._s, self._f, cfg.model_substeps)
+        self._jit = cfg.kernels == "numba" or (cfg.kernels == "auto" and kernels.HAVE_NUMBA)
+        ns = self._model.n_stages
+        self._k_dpsi = np.ascontiguousarray(self._model.d_all_t[:ns])
+        self._k_du = np.ascontiguousarray(self._model.d_all_t[ns : 2 * ns])
+        self._k_dv = np.ascontiguousarray(self._model.d_all_t[2 * ns :])
+        self._nxt = np.zeros((n_, NX))
+        self._a_buf = np.zeros(NU)
+        self._h_buf = np.zeros(NU)
+        self._p_buf = np.zeros(NU)
+        self._u_buf = np.zeros(NU)
+        self._a_arr = np.zeros(NU)
         self._z = np.zeros((n_, NX + NU))  # [xbar_i, ubar_i] rows for the linearization
         # constant rows (z..r) of A_i, B_i are written once; rows x, y are refilled
         const_a = np.broadcast_to(self._model.lin[:, :NX], (n_, 6, NX))
@@ -254,16 +266,7 @@ class ShootingController:
             qp.q[ixs + 1] += lin[:, 1]
         self._linearize()
         if cfg.stability_constraint and cfg.stability_row == "predicted":
-            a_hat, _, _, _, _ = lyapunov.row_scalar(
-                self.X[0],
-                ref.state[0, :4],
-                ref.eta_dot[0],
-                ref.eta_ddot[0],
-                self._s,
-                self._f,
-                cfg.alpha1,
-                cfg.alpha2,
-            )
+            a_hat, _, _, _, _ = self._row(self.X[0], ref)
             self._a_hat[:] = a_hat
             self._a_hat_l = a_hat
             self._u0_hat_l = self.U[0].tolist()
@@ -279,6 +282,30 @@ class ShootingController:
         the dynamics rows' bounds ``c_i`` (zero in the linear rows z..r). Returns ``f_d`` at
         each interval (N, 8)."""
         qp = self.qp
+        if self._jit:
+            nxt = self._nxt
+            kernels.linearize_into(
+                self.X,
+                self.U,
+                self._k_dpsi,
+                self._k_du,
+                self._k_dv,
+                self._model.beta,
+                self._model.lin_full,
+                self._var_pos,
+                self._var_row,
+                self._var_col,
+                qp.Ax,
+                qp.lo,
+                qp.hi,
+                NX,
+                nxt,
+            )
+            if self._tail_pending:
+                self.X[-1] = nxt[-1]
+                self._tail_pending = False
+            qp.mark_a_dirty()
+            return nxt
         zb = self._z
         zb[:, :NX] = self.X[:-1]
         zb[:, NX:] = self.U
@@ -315,13 +342,26 @@ class ShootingController:
         return x
 
     # -- one QP solve at the measured state ----------------------------------------------------
-    def _solve_at(self, x: Array, ref: ReferenceSamples) -> SolveOutcome:
-        """Set ``x_0`` and the stability row at the measured state ``x``, solve once.
-
-        Feedback-phase code: 4-vectors are handled as Python floats (cheaper than numpy here)."""
+    def _row(
+        self, x: Array, ref: ReferenceSamples
+    ) -> tuple[list[float], float, float, list[float], float]:
+        """``(a, b, V, h, vdot_lbsc)`` of the stability row at ``x`` (see ``row_scalar``)."""
         cfg = self.config
-        qp = self.qp
-        a, b, v, h, vdot_l = lyapunov.row_scalar(
+        if self._jit:
+            b, v, vdl = kernels.row_kernel(
+                x,
+                ref.state[0, :4],
+                ref.eta_dot[0],
+                ref.eta_ddot[0],
+                self._s,
+                self._f,
+                cfg.alpha1,
+                cfg.alpha2,
+                self._a_buf,
+                self._h_buf,
+            )
+            return self._a_buf.tolist(), b, v, self._h_buf.tolist(), vdl
+        return lyapunov.row_scalar(
             x,
             ref.state[0, :4],
             ref.eta_dot[0],
@@ -331,12 +371,26 @@ class ShootingController:
             cfg.alpha1,
             cfg.alpha2,
         )
+
+    def _project(self, u: list[float], a: list[float], b: float) -> list[float]:
+        """Projection of ``u`` onto the row and the box (see ``project_box_halfspace``)."""
+        if self._jit:
+            kernels.project_kernel(np.array(u), np.array(a), b, self.config.u_max, self._p_buf)
+            return self._p_buf.tolist()
+        return lyapunov.project_list(u, a, b, self.config.u_max)
+
+    def _solve_at(self, x: Array, ref: ReferenceSamples) -> SolveOutcome:
+        """Set ``x_0`` and the stability row at the measured state ``x``, solve once.
+
+        Feedback-phase code: 4-vectors are handled as Python floats (cheaper than numpy here)."""
+        cfg = self.config
+        qp = self.qp
+        a, b, v, h, vdot_l = self._row(x, ref)
         feasible = -cfg.u_max * (abs(a[0]) + abs(a[1]) + abs(a[2]) + abs(a[3])) <= b
         out = SolveOutcome(
             Status.NOT_SOLVED, Fallback.NONE, None, a, b, feasible, False, v, h, vdot_l
         )
-        qp.lo[:NX] = x
-        qp.hi[:NX] = x
+        rhs, slack_hi = INF, 0.0
         if cfg.stability_constraint:
             if cfg.stability_row == "measured":
                 norm = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3])
@@ -357,19 +411,16 @@ class ShootingController:
                 # hard unless the approximate row is infeasible in the box (closed form)
                 slack_hi = 0.0 if -cfg.u_max * self._a_hat_l1 * scale <= rhs else INF
             if feasible:
-                qp.hi[qp.row_stab] = rhs
-                qp.hi[qp.row_slack] = slack_hi
+                pass
             elif cfg.infeasible_policy == "soften":
-                qp.hi[qp.row_stab] = rhs
-                qp.hi[qp.row_slack] = INF
+                slack_hi = INF
                 out.softened = True
             elif cfg.infeasible_policy == "drop":
-                qp.hi[qp.row_stab] = INF
-                qp.hi[qp.row_slack] = 0.0
+                rhs, slack_hi = INF, 0.0
             else:
                 out.fallback = Fallback.STABILITY_ROW_INFEASIBLE
                 return out
-        sol = qp.solve()
+        sol = qp.solve_feedback(x, rhs, slack_hi)
         out.solution = sol
         out.status = status_from_osqp(sol.status_val)
         if not out.status.ok:
@@ -405,7 +456,21 @@ class ShootingController:
         projected = False
         a, b = out.a, out.b
         ok = out.fallback is Fallback.NONE
-        if ok:
+        if ok and self._jit:
+            assert out.solution is not None
+            self._a_arr[:] = a
+            _, projected, _ = kernels.finish_kernel(
+                out.solution.z,
+                NX,
+                self._a_arr,
+                b,
+                umax,
+                cfg.stability_constraint and out.feasible,
+                self._u_buf,
+            )
+            self._accept(out.solution)
+            u = self._u_buf.tolist()
+        elif ok:
             assert out.solution is not None
             self._accept(out.solution)
             u = [min(umax, max(-umax, c)) for c in self.U[0].tolist()]
@@ -414,7 +479,7 @@ class ShootingController:
                 and out.feasible
                 and (a[0] * u[0] + a[1] * u[1] + a[2] * u[2] + a[3] * u[3] > b)
             ):
-                u = lyapunov.project_box_halfspace(np.array(u), np.array(a), b, umax).tolist()
+                u = self._project(u, a, b)
                 projected = True
         else:
             # fallback: saturated h(x); where the row is feasible, projected onto it, so (1d)
@@ -427,7 +492,7 @@ class ShootingController:
                     and out.feasible
                     and (a[0] * u[0] + a[1] * u[1] + a[2] * u[2] + a[3] * u[3] > b)
                 ):
-                    u = lyapunov.project_box_halfspace(np.array(u), np.array(a), b, umax).tolist()
+                    u = self._project(u, a, b)
                     projected = True
             else:
                 u = [0.0, 0.0, 0.0, 0.0]

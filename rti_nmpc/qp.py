@@ -24,6 +24,7 @@ import osqp
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from . import kernels
 from .config import OsqpSettings
 from .model import NU, NX
 
@@ -144,6 +145,8 @@ class ShootingQp:
         self._solver: osqp.OSQP | None = None
         self._raw: object | None = None
         self.setup_count = 0
+        self._vectors_synced = False
+        self.use_kernels = False  # set by the controller (numba available and selected)
         self._p_dirty = True
         self._a_dirty = True
 
@@ -286,6 +289,52 @@ class ShootingQp:
             self._solver.update(**kw)
         self._p_dirty = self._a_dirty = False
 
+    def push_all(self) -> None:
+        """Preparation phase: send changed matrices and all (scaled) vectors to OSQP.
+
+        After this, :meth:`solve_feedback` only has to change the ``x_0`` rows and the
+        stability row's bounds."""
+        self.push_matrices()
+        self._scaled_vectors()
+        if self._raw is not None:
+            self._raw.update_data_vec(q=self._qs, l=self._los, u=self._his)  # type: ignore[attr-defined]
+        else:
+            assert self._solver is not None
+            self._solver.update(q=self._qs, l=self._los, u=self._his)
+        self._vectors_synced = True
+
+    def solve_feedback(self, x0: Array, row_hi: float, slack_hi: float) -> QpSolution:
+        """Feedback phase after :meth:`push_all`: set ``x_0 = x0`` and the stability row's
+        upper bounds, push only the bound vectors, solve once."""
+        if not self._vectors_synced:
+            self.lo[:NX] = x0
+            self.hi[:NX] = x0
+            self.hi[self.row_stab] = row_hi
+            self.hi[self.row_slack] = slack_hi
+            return self.solve()
+        e = self.scale_e
+        if self.use_kernels:
+            kernels.set_x0_kernel(x0, e, self.lo, self.hi, self._los, self._his)
+        else:
+            self.lo[:NX] = x0
+            self.hi[:NX] = x0
+            xs = x0 * e[:NX]
+            self._los[:NX] = xs
+            self._his[:NX] = xs
+        self.hi[self.row_stab] = row_hi
+        self.hi[self.row_slack] = slack_hi
+        self._his[self.row_stab] = min(row_hi * e[self.row_stab], INF)
+        self._his[self.row_slack] = min(slack_hi * e[self.row_slack], INF)
+        if self._p_dirty or self._a_dirty:
+            self.push_matrices()
+        if self._raw is not None:
+            self._raw.update_data_vec(q=None, l=self._los, u=self._his)  # type: ignore[attr-defined]
+        else:
+            assert self._solver is not None
+            self._solver.update(l=self._los, u=self._his)
+        self._vectors_synced = False
+        return self._run()
+
     def solve(self) -> QpSolution:
         """Push the current vectors (and any changed matrix values) into OSQP, solve once.
 
@@ -300,6 +349,10 @@ class ShootingQp:
                 self._solver.update(q=self._qs, l=self._los, u=self._his)
             if self._p_dirty or self._a_dirty:
                 self.push_matrices()
+        self._vectors_synced = False
+        return self._run()
+
+    def _run(self) -> QpSolution:
         if self._raw is not None:
             raw = self._raw
             raw.solve()  # type: ignore[attr-defined]

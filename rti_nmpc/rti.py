@@ -52,7 +52,7 @@ class RtiController(ShootingController):
             self._shift(k)
         self._ref = self._sample_reference(t)
         self._fill(self._ref)
-        self.qp.push_matrices()
+        self.qp.push_all()
         if self.y is not None:
             self.qp.warm_start(self._z_guess(), self.y)
         self._prepared_t = t
@@ -72,7 +72,7 @@ class RtiController(ShootingController):
         prep_s = self._prep_s
         self._prep_s = 0.0
         xa = np.asarray(x, dtype=float)
-        if xa.shape != (8,) or not np.all(np.isfinite(xa)):
+        if xa.shape != (8,) or not math.isfinite(float(xa.sum())):  # NaN/inf anywhere -> sum
             self._prepared_t = None
             return self._invalid(tt, prep_s, t_start)
         xa = self._align_yaw(xa)

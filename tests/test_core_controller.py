@@ -178,17 +178,17 @@ def test_iteration_cap_gives_saturated_lbsc_fallback():
 def test_injected_nan_solution_falls_back_then_recovers(monkeypatch):
     ctrl = RtiController(VEH, REF, NmpcConfig())
     x, _ = run_closed_loop(ctrl, VEH, 10)
-    real_solve = ctrl.qp.solve
+    real_solve = ctrl.qp.solve_feedback
 
-    def broken():
-        sol = real_solve()
+    def broken(*args):
+        sol = real_solve(*args)
         return QpSolution(sol.status_val, sol.iterations, np.full_like(sol.z, np.nan), sol.y)
 
-    monkeypatch.setattr(ctrl.qp, "solve", broken)
+    monkeypatch.setattr(ctrl.qp, "solve_feedback", broken)
     res = ctrl.step(x, 1.0)
     assert res.status is Status.NUMERICAL_ERROR and res.fallback is Fallback.NON_FINITE_SOLUTION
     assert np.all(np.isfinite(res.u0)) and np.all(np.abs(res.u0) <= 1.0)
-    monkeypatch.setattr(ctrl.qp, "solve", real_solve)
+    monkeypatch.setattr(ctrl.qp, "solve_feedback", real_solve)
     x = rk4_step(VEH, x, res.u0, 0.1, 5)
     res2 = ctrl.step(x, 1.1)
     assert res2.status.ok and not res2.used_fallback

@@ -1,0 +1,44 @@
+"""Step-time benchmark of the RTI controller (issue 2): closed-loop circle, 400 steps.
+
+    python benchmarks/step_times.py [--horizons 7,20,50] [--steps 400] [--freeze-gc]
+
+Prints median/p90/p99/max of preparation, feedback (measurement -> command) and total
+step time per horizon. Not a CI gate: these machines are noisy, compare runs in one process.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from rti_nmpc.benchmark import run_timing
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--horizons", default="7,20,50")
+    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--freeze-gc", action="store_true")
+    ap.add_argument("--no-stability", action="store_true")
+    args = ap.parse_args()
+    from rti_nmpc import NmpcConfig
+
+    cfg = NmpcConfig(stability_constraint=not args.no_stability)
+    print(f"{'N':>3} {'phase':>12} {'median':>8} {'p90':>8} {'p99':>8} {'max':>8}   (ms)")
+    for n in (int(v) for v in args.horizons.split(",")):
+        run = run_timing(n, args.steps, cfg, freeze_gc=args.freeze_gc)
+        s = run.summary()
+        for phase in ("preparation_ms", "feedback_ms", "total_ms"):
+            st = s[phase]
+            assert isinstance(st, dict)
+            print(
+                f"{n:>3} {phase[:-3]:>12} {st['p50']:8.3f} {st['p90']:8.3f} {st['p99']:8.3f} {st['max']:8.3f}"
+            )
+        print(
+            f"{'':>3} qp iterations p50 {s['qp_iters']['p50']:.0f} max {s['qp_iters']['max']}, "  # type: ignore[index]
+            f"fallbacks {s['fallback_steps']}, statuses {s['status_counts']}, "
+            f"tracking cost {s['tracking_cost']:.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
