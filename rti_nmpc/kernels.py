@@ -170,7 +170,7 @@ def project_kernel(u, a, b, u_max, out):
         # next breakpoint beyond lo along -a
         nxt = math.inf
         for i in range(n):
-            if a[i] != 0.0:
+            if abs(a[i]) > 1e-200:  # as in project_list
                 for bp in ((u[i] - u_max) / a[i], (u[i] + u_max) / a[i]):
                     if lo < bp < nxt:
                         nxt = bp
