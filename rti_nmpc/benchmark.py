@@ -11,6 +11,7 @@ from __future__ import annotations
 import gc
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,6 +21,7 @@ from .config import NmpcConfig
 from .model import rk4_step
 from .paths import Circle
 from .reference import Reference, wrap_angle
+from .result import StepResult
 from .rti import RtiController
 from .vehicle import Vehicle
 
@@ -53,6 +55,14 @@ class TimingRun:
     fallback_steps: int = 0
     tracking_cost: float = 0.0
     max_abs_u: float = 0.0
+    sample_period_s: float = 0.1
+
+    def deadline_misses(self, budget_s: float | None = None) -> dict[str, int]:
+        """Steps whose total time exceeded the sample period (and ``budget_s`` if given)."""
+        out = {"sample_period": int(np.sum(self.total_s > self.sample_period_s))}
+        if budget_s is not None:
+            out["budget"] = int(np.sum(self.total_s > budget_s))
+        return out
 
     def summary(self) -> dict[str, object]:
         """Machine-readable summary (the ``horizons`` entries of ``rti-nmpc profile --json``)."""
@@ -80,11 +90,14 @@ def run_timing(
     reference: Reference | None = None,
     x0: Array | None = None,
     freeze_gc: bool = False,
+    on_step: Callable[[RtiController, Array, float, StepResult], None] | None = None,
 ) -> TimingRun:
     """Closed loop of ``steps`` samples at horizon ``horizon``; the plant is the nominal model
     (RK4, 10 substeps). Preparation for sample k+1 runs right after command k is applied.
 
-    The tracking cost is ``sum_k |x_k - x_r(t_k)|_Q^2 + |u_k|_R^2`` (yaw error wrapped)."""
+    The tracking cost is ``sum_k |x_k - x_r(t_k)|_Q^2 + |u_k|_R^2`` (yaw error wrapped).
+    ``on_step(controller, x, t, result)`` is called after each feedback (outside the timed phases),
+    e.g. to solve the same QP with another back-end."""
     veh = vehicle if vehicle is not None else Vehicle.m100()
     ref = reference if reference is not None else Reference(Circle.paper(), math.pi / 20)
     cfg = (config if config is not None else NmpcConfig()).with_(horizon=horizon)
@@ -120,6 +133,8 @@ def run_timing(
             e[3] = float(wrap_angle(e[3]))
             cost += float(e @ (q * e) + res.u0 @ (r * res.u0))
             umax = max(umax, float(np.abs(res.u0).max()))
+            if on_step is not None:
+                on_step(ctrl, x, t, res)
             x = rk4_step(veh, x, res.u0, dt, 10)
             ctrl.prepare(t + dt)
     finally:
@@ -127,4 +142,4 @@ def run_timing(
             gc.unfreeze()
             if gc_was_enabled:
                 gc.enable()
-    return TimingRun(horizon, prep, fb, tot, iters, statuses, fallbacks, cost, umax)
+    return TimingRun(horizon, prep, fb, tot, iters, statuses, fallbacks, cost, umax, dt)

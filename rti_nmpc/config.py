@@ -75,7 +75,7 @@ class OsqpSettings:
     alpha: float = 1.6
     adaptive_rho: bool = True
     adaptive_rho_interval: int = 25
-    check_termination: int = 5
+    check_termination: int = 3
     polishing: bool = False
     scaling: int = 10
 

@@ -191,28 +191,129 @@ def project_kernel(u, a, b, u_max, out):
 
 
 def warm_up() -> None:
-    """Compile the kernels now (first call otherwise pays the JIT cost, ~seconds)."""
-    if not HAVE_NUMBA:
+    """Compile (or load from numba's cache) every kernel now, with the argument types the
+    controller uses, so that no control step pays the JIT cost."""
+    global _WARM
+    if not HAVE_NUMBA or _WARM:
         return
-    x = np.zeros((2, 8))
-    u = np.zeros((2, 4))
+    n, nz, m = 2, 33, 36
+    x = np.zeros((n + 1, 8))
+    u = np.zeros((n, 4))
     d = np.zeros((4, 12))
     lin = np.zeros((8, 12))
-    pos = np.zeros((2, 1), dtype=np.int64)
+    pos = np.zeros((n, 1), dtype=np.int64)
     rows = np.zeros(1, dtype=np.int64)
-    ax = np.zeros(4)
-    lo = np.zeros(40)
-    hi = np.zeros(40)
-    linearize_into(
-        x, u, d, d, d, np.zeros(4), lin, pos, rows, rows, ax, lo, hi, 8, np.zeros((2, 8))
-    )
-    a = np.zeros(4)
-    h = np.zeros(4)
+    ax = np.zeros(40)
+    lo = np.zeros(m)
+    hi = np.zeros(m)
+    f4 = np.ones(4)
     v4 = np.zeros(4)
-    row_kernel(np.zeros(8), v4, v4, v4, np.ones(4), np.ones(4), 0.45, 1.0, a, h)
-    project_kernel(v4, np.ones(4), -1.0, 1.0, np.zeros(4))
-    finish_kernel(np.zeros(12), 8, np.ones(4), -1.0, 1.0, True, np.zeros(4))
+    linearize_into(x, u, d, d, d, v4, lin, pos, rows, rows, ax, lo, hi, 8, np.zeros((n, 8)))
+    row_kernel(np.zeros(8), v4, v4, v4, f4, f4, 0.45, 1.0, np.zeros(4), np.zeros(4))
+    project_kernel(v4, f4, -1.0, 1.0, np.zeros(4))
+    finish_kernel(np.zeros(12), 8, f4, -1.0, 1.0, True, np.zeros(4))
     set_x0_kernel(np.zeros(8), np.ones(8), lo, hi, lo.copy(), hi.copy())
+    ref = np.zeros((10, 8))
+    ref4 = np.zeros((10, 4))
+    y = np.zeros(m)
+    perm = np.arange(m, dtype=np.int64)
+    prepare_kernel(
+        x,
+        u,
+        y,
+        perm,
+        True,
+        True,
+        ref,
+        ref4,
+        ref4,
+        0,
+        np.ones((n + 1, 8)),
+        np.zeros(nz),
+        d,
+        d,
+        d,
+        v4,
+        lin,
+        pos,
+        rows,
+        rows,
+        ax,
+        lo,
+        hi,
+        f4,
+        f4,
+        0.45,
+        1.0,
+        True,
+        np.zeros(4, dtype=np.int64),
+        np.zeros(4),
+        np.zeros(4),
+        np.ones(40),
+        np.zeros(40),
+        np.ones(nz),
+        np.zeros(nz),
+        np.ones(m),
+        np.zeros(m),
+        np.zeros(m),
+        1e30,
+        np.ones(nz),
+        np.zeros(nz),
+        np.ones(m),
+        np.zeros(m),
+        np.zeros((n, 8)),
+        30,
+        1.0,
+    )
+    feedback_kernel(
+        np.zeros(8),
+        0.0,
+        ref,
+        ref4,
+        ref4,
+        0,
+        0,
+        f4,
+        f4,
+        0.45,
+        1.0,
+        True,
+        0,
+        1.0,
+        v4,
+        v4,
+        1.0,
+        1.0,
+        lo,
+        hi,
+        lo.copy(),
+        hi.copy(),
+        np.ones(m),
+        30,
+        31,
+        1e30,
+        np.zeros(8),
+        np.zeros(4),
+        np.zeros(4),
+    )
+    post_kernel(
+        np.zeros(nz),
+        np.zeros(m),
+        np.ones(nz),
+        np.ones(m),
+        x,
+        u,
+        np.zeros(m),
+        f4,
+        0.0,
+        1.0,
+        True,
+        np.zeros(4),
+    )
+    _WARM = True
+
+
+_WARM = False
 
 
 @_jit
@@ -247,3 +348,291 @@ def set_x0_kernel(x, e, lo, hi, los, his):
         hi[i] = x[i]
         los[i] = x[i] * e[i]
         his[i] = x[i] * e[i]
+
+
+# ---- fused RTI phases (used by RtiController when numba is available) ---------------------------
+@_jit
+def prepare_kernel(
+    x_guess,
+    u_guess,
+    y,
+    y_perm,
+    do_shift,
+    has_y,
+    ref_state,
+    ref_eta_dot,
+    ref_eta_ddot,
+    k0,
+    qx2,
+    q,
+    d_psi,
+    d_u,
+    d_v,
+    beta,
+    lin_full,
+    var_pos,
+    var_row,
+    var_col,
+    ax,
+    lo,
+    hi,
+    s_diag,
+    f_diag,
+    alpha1,
+    alpha2,
+    stab_on,
+    row_pos,
+    a_hat,
+    u0_hat,
+    s_ax,
+    ax_s,
+    s_q,
+    q_s,
+    e,
+    lo_s,
+    hi_s,
+    inf,
+    s_z,
+    z_ws,
+    s_y,
+    y_ws,
+    nxt,
+    row_stab,
+    u_max,
+):
+    """The whole preparation phase in one call: shift the guess (and duals) one stage, put
+    the reference window on the guess's yaw branch, fill ``q``, linearize the dynamics into
+    ``ax``/``lo``/``hi``, evaluate the stability row at the predicted state into ``ax``
+    (normalized), write the scaled copies OSQP receives and the scaled warm start.
+
+    ``x_0`` and the row's bounds are set for the predicted state (``row_stab + 1`` is the
+    slack's row).
+
+    Returns ``(yaw_branch, row_scale, row_l1)``: the 2 pi multiple added to the window's
+    yaw, ``1/|a_hat|`` (0 if the row vanishes) and ``|a_hat|_1``."""
+    n = u_guess.shape[0]
+    two_pi = 2.0 * math.pi
+    if do_shift:
+        for i in range(n):
+            for j in range(8):
+                x_guess[i, j] = x_guess[i + 1, j]
+        for i in range(n - 1):
+            for j in range(4):
+                u_guess[i, j] = u_guess[i + 1, j]
+        if has_y:
+            tmp = y.copy()
+            for i in range(y.shape[0]):
+                y[i] = tmp[y_perm[i]]
+    m = round((x_guess[0, 3] - ref_state[k0, 3]) / two_pi)
+    # tracking cost: q = -2 Q x_ref (terminal weight in the last row of qx2)
+    for i in range(n + 1):
+        for j in range(8):
+            val = ref_state[k0 + i, j]
+            if j == 3:
+                val += two_pi * m
+            q[12 * i + j] = qx2[i, j] * val
+    linearize_into(
+        x_guess,
+        u_guess,
+        d_psi,
+        d_u,
+        d_v,
+        beta,
+        lin_full,
+        var_pos,
+        var_row,
+        var_col,
+        ax,
+        lo,
+        hi,
+        8,
+        nxt,
+    )
+    if do_shift:
+        for j in range(8):
+            x_guess[n, j] = nxt[n - 1, j]
+    scale = 0.0
+    l1 = 0.0
+    b_hat = 0.0
+    if stab_on:
+        er = np.empty(4)
+        for j in range(4):
+            er[j] = ref_state[k0, j]
+        er[3] += two_pi * m
+        h = np.empty(4)
+        b_hat, _, _ = row_kernel(
+            x_guess[0],
+            er,
+            ref_eta_dot[k0],
+            ref_eta_ddot[k0],
+            s_diag,
+            f_diag,
+            alpha1,
+            alpha2,
+            a_hat,
+            h,
+        )
+        nrm = 0.0
+        for j in range(4):
+            nrm += a_hat[j] * a_hat[j]
+            l1 += abs(a_hat[j])
+        nrm = math.sqrt(nrm)
+        scale = 1.0 / nrm if nrm > 1e-12 else 0.0
+        for j in range(4):
+            ax[row_pos[j]] = a_hat[j] * scale
+            u0_hat[j] = u_guess[0, j]
+    # x_0 and the row's bounds for the predicted state (the feedback kernel overwrites them
+    # with the measured state's; until then the QP is the one at the predicted state)
+    for j in range(8):
+        lo[j] = x_guess[0, j]
+        hi[j] = x_guess[0, j]
+    if stab_on and scale > 0.0:
+        hi[row_stab] = b_hat * scale
+        hi[row_stab + 1] = 0.0 if -l1 * scale * u_max <= b_hat * scale else inf
+    else:
+        hi[row_stab] = inf
+        hi[row_stab + 1] = 0.0
+    for k in range(ax.shape[0]):
+        ax_s[k] = ax[k] * s_ax[k]
+    for k in range(q.shape[0]):
+        q_s[k] = q[k] * s_q[k]
+    for k in range(lo.shape[0]):
+        lo_s[k] = max(lo[k] * e[k], -inf)
+        hi_s[k] = min(hi[k] * e[k], inf)
+    # warm start (scaled): the shifted guess and duals
+    for i in range(n):
+        for j in range(8):
+            z_ws[12 * i + j] = x_guess[i, j] / s_z[12 * i + j]
+        for j in range(4):
+            z_ws[12 * i + 8 + j] = u_guess[i, j] / s_z[12 * i + 8 + j]
+    for j in range(8):
+        z_ws[12 * n + j] = x_guess[n, j] / s_z[12 * n + j]
+    z_ws[12 * n + 8] = 0.0
+    for k in range(y_ws.shape[0]):
+        y_ws[k] = y[k] / s_y[k] if has_y else 0.0
+    return m, scale, l1
+
+
+@_jit
+def feedback_kernel(
+    x,
+    psi_guess,
+    ref_state,
+    ref_eta_dot,
+    ref_eta_ddot,
+    k0,
+    yaw_branch,
+    s_diag,
+    f_diag,
+    alpha1,
+    alpha2,
+    stab_on,
+    policy,
+    u_max,
+    a_hat,
+    u0_hat,
+    row_scale,
+    row_l1,
+    lo,
+    hi,
+    lo_s,
+    hi_s,
+    e,
+    row_stab,
+    row_slack,
+    inf,
+    xa,
+    a,
+    h,
+):
+    """Feedback phase before the solve: the measured state on the guess's yaw branch (``xa``),
+    the stability row at it (``a``, ``h``), its closed-form feasibility, the first-order
+    corrected right-hand side of the predicted row, and the bound vectors (unscaled and
+    scaled) for ``x_0`` and the row. ``policy``: 0 soften, 1 fallback, 2 drop.
+
+    Returns ``(b, V, vdot_lbsc, feasible, softened, fallback)``."""
+    two_pi = 2.0 * math.pi
+    k = round((psi_guess - x[3]) / two_pi)
+    for j in range(8):
+        xa[j] = x[j]
+    xa[3] += two_pi * k
+    er = np.empty(4)
+    for j in range(4):
+        er[j] = ref_state[k0, j]
+    er[3] += two_pi * yaw_branch
+    b, v, vdl = row_kernel(
+        xa, er, ref_eta_dot[k0], ref_eta_ddot[k0], s_diag, f_diag, alpha1, alpha2, a, h
+    )
+    l1 = 0.0
+    corr = 0.0
+    for j in range(4):
+        l1 += abs(a[j])
+        corr += (a[j] - a_hat[j]) * u0_hat[j]
+    feasible = -u_max * l1 <= b
+    softened = False
+    fallback = False
+    rhs = inf
+    slack_hi = 0.0
+    if stab_on:
+        rhs = (b - corr) * row_scale if row_scale > 0.0 else inf
+        slack_hi = 0.0 if -u_max * row_l1 * row_scale <= rhs else inf
+        if not feasible:
+            if policy == 0:
+                slack_hi = inf
+                softened = True
+            elif policy == 2:
+                rhs = inf
+                slack_hi = 0.0
+            else:
+                fallback = True
+    for j in range(8):
+        lo[j] = xa[j]
+        hi[j] = xa[j]
+        lo_s[j] = xa[j] * e[j]
+        hi_s[j] = xa[j] * e[j]
+    hi[row_stab] = rhs
+    hi[row_slack] = slack_hi
+    hi_s[row_stab] = min(rhs * e[row_stab], inf)
+    hi_s[row_slack] = min(slack_hi * e[row_slack], inf)
+    return b, v, vdl, feasible, softened, fallback
+
+
+@_jit
+def post_kernel(zs, ys, s_z, s_y, x_guess, u_guess, y_store, a, b, u_max, project, out_u):
+    """Feedback phase after the solve: unscale OSQP's ``zs``/``ys`` in place, check they are
+    finite, store them as the new guess and duals, and write the applied input ``out_u``
+    (clipped; projected onto ``a.u <= b`` and the box when ``project``).
+
+    Returns ``(finite, projected, a.out_u)``; nothing is stored when not finite."""
+    total = 0.0
+    for i in range(zs.shape[0]):
+        zs[i] *= s_z[i]
+        total += zs[i]
+    for i in range(ys.shape[0]):
+        ys[i] *= s_y[i]
+        total += ys[i]
+    if not math.isfinite(total):
+        return False, False, 0.0
+    n = u_guess.shape[0]
+    for i in range(n):
+        for j in range(8):
+            x_guess[i, j] = zs[12 * i + j]
+        for j in range(4):
+            u_guess[i, j] = zs[12 * i + 8 + j]
+    for j in range(8):
+        x_guess[n, j] = zs[12 * n + j]
+    for i in range(ys.shape[0]):
+        y_store[i] = ys[i]
+    g = -b
+    for j in range(4):
+        out_u[j] = min(u_max, max(-u_max, u_guess[0, j]))
+        g += a[j] * out_u[j]
+    projected = False
+    if project and g > 0.0:
+        u = out_u.copy()
+        project_kernel(u, a, b, u_max, out_u)
+        projected = True
+    au = 0.0
+    for j in range(4):
+        au += a[j] * out_u[j]
+    return True, projected, au

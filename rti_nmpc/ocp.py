@@ -79,6 +79,8 @@ class ShootingController:
         qp.use_kernels = cfg.kernels == "numba" or (cfg.kernels == "auto" and kernels.HAVE_NUMBA)
         self._model = StructuredRk4(cfg.dt_s, self._s, self._f, cfg.model_substeps)
         self._jit = cfg.kernels == "numba" or (cfg.kernels == "auto" and kernels.HAVE_NUMBA)
+        if self._jit:
+            kernels.warm_up()  # compile/load the kernels now, not in the first control step
         ns = self._model.n_stages
         self._k_dpsi = np.ascontiguousarray(self._model.d_all_t[:ns])
         self._k_du = np.ascontiguousarray(self._model.d_all_t[ns : 2 * ns])
@@ -89,6 +91,17 @@ class ShootingController:
         self._p_buf = np.zeros(NU)
         self._u_buf = np.zeros(NU)
         self._a_arr = np.zeros(NU)
+        # fused (numba) RTI phases: possible for the default problem class
+        self._fused_ok = (
+            self._jit
+            and cfg.input_cost_about == "zero"
+            and not cfg.uses_obstacles
+            and cfg.stability_row == "predicted"
+        )
+        self._u0_hat = np.zeros(NU)
+        self._xa_buf = np.zeros(NX)
+        self._y_zero = np.zeros(self.qp.m)
+        self._y_store = np.zeros(self.qp.m)
         self._z = np.zeros((n_, NX + NU))  # [xbar_i, ubar_i] rows for the linearization
         # constant rows (z..r) of A_i, B_i are written once; rows x, y are refilled
         const_a = np.broadcast_to(self._model.lin[:, :NX], (n_, 6, NX))
@@ -106,7 +119,9 @@ class ShootingController:
         pos_a = qp.a_pos_dyn_a.reshape(n_, na)
         pos_b = qp.a_pos_dyn_b.reshape(n_, nb)
         # varying entries: (stage, row in {0,1}, column in [x u]) -> position in A.data
-        self._var_pos = np.concatenate([pos_a[:, sel_a], pos_b[:, sel_b]], axis=1)
+        self._var_pos = np.ascontiguousarray(
+            np.concatenate([pos_a[:, sel_a], pos_b[:, sel_b]], axis=1)
+        )
         self._var_row = np.concatenate([ar[sel_a], br[sel_b]])
         self._var_col = np.concatenate([ac[sel_a], NX + bc[sel_b]])
         # flat index into the (12, 2N) Jacobian block [jx | jy] that StructuredRk4.step returns
@@ -210,6 +225,31 @@ class ShootingController:
             if self.y is not None:
                 self.y = self.y[self._y_shift]
         self._tail_pending = True  # X[N] = f_d(X[N-1], U[N-1]) comes with the linearization
+
+    def _cache_index(self, t: float) -> int:
+        """Row of the cached reference grid at time ``t`` (the cache is refilled from ``t`` if
+        ``t`` is not on it or the window would run past its end)."""
+        n1 = self.n_stages + 1
+        c = self._cache
+        if c is not None:
+            kf = (t - float(c.t_s[0])) / self._dt
+            k = round(kf)
+            if abs(kf - k) <= 1e-7 and k >= 0 and k + n1 <= c.t_s.size:
+                return k
+        times = t + self._dt * np.arange(self._cache_len + n1)
+        self._cache = self.reference.sample(times)
+        return 0
+
+    def _window(self, k0: int, yaw_branch: int) -> ReferenceSamples:
+        """The reference window of N+1 samples from cache row ``k0``, yaw moved by 2 pi m."""
+        c = self._cache
+        assert c is not None
+        sl = slice(k0, k0 + self.n_stages + 1)
+        state = c.state[sl]
+        if yaw_branch:
+            state = state.copy()
+            state[:, 3] += TWO_PI * yaw_branch
+        return ReferenceSamples(c.t_s[sl], state, c.eta_dot[sl], c.eta_ddot[sl], c.vb_dot[sl])
 
     def _sample_reference(self, t: float) -> ReferenceSamples:
         """Reference at ``t + i dt``, i = 0..N, sliced from a cached grid when ``t`` is on it.

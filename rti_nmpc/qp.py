@@ -18,6 +18,7 @@ lazily at the first solve (so its scaling sees representative values).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import osqp
@@ -143,7 +144,7 @@ class ShootingQp:
         self.lo = np.zeros(self.m)
         self.hi = np.zeros(self.m)
         self._solver: osqp.OSQP | None = None
-        self._raw: object | None = None
+        self._raw: Any = None  # the osqp extension solver object (fast path) or None
         self.setup_count = 0
         self._vectors_synced = False
         self.use_kernels = False  # set by the controller (numba available and selected)
@@ -212,7 +213,8 @@ class ShootingQp:
             e = np.clip(e / np.sqrt(row), 1e-4, 1e4)
         ps = sp.diags(d) @ p_full @ sp.diags(d)
         pcol = abs(ps).max(axis=0).toarray().ravel()
-        qn = float(np.abs(d * self.q).max()) if n else 1.0
+        # (the slack's exact-penalty weight is left out: it would dwarf the tracking cost)
+        qn = float(np.abs(d[: self.slack] * self.q[: self.slack]).max()) if n > 1 else 1.0
         c = 1.0 / max(float(pcol.mean()), qn, 1e-4)
         c = min(max(c, 1e-4), 1e4)
         self.scale_d, self.scale_e, self.scale_c = d, e, c
@@ -232,6 +234,8 @@ class ShootingQp:
         self._qs = np.empty(n)
         self._los = np.empty(m)
         self._his = np.empty(m)
+        self._z_ws = np.zeros(n)
+        self._y_ws = np.zeros(m)
 
     def _scaled_vectors(self) -> None:
         np.multiply(self.q, self._s_q, out=self._qs)
@@ -262,7 +266,7 @@ class ShootingQp:
         zs = z / self._s_z
         ys = np.zeros(self.m) if y is None else y / self._s_y
         if self._raw is not None:
-            self._raw.warm_start(zs, ys)  # type: ignore[attr-defined]
+            self._raw.warm_start(zs, ys)
         else:
             self._solver.warm_start(x=zs, y=ys)
 
@@ -279,7 +283,7 @@ class ShootingQp:
         px = np.multiply(self.Px, self._s_px, out=self._ps.data) if self._p_dirty else None
         ax = np.multiply(self.Ax, self._s_ax, out=self._as.data) if self._a_dirty else None
         if self._raw is not None:
-            self._raw.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=None)  # type: ignore[attr-defined]
+            self._raw.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=None)
         else:
             kw: dict[str, Array] = {}
             if px is not None:
@@ -297,11 +301,38 @@ class ShootingQp:
         self.push_matrices()
         self._scaled_vectors()
         if self._raw is not None:
-            self._raw.update_data_vec(q=self._qs, l=self._los, u=self._his)  # type: ignore[attr-defined]
+            self._raw.update_data_vec(q=self._qs, l=self._los, u=self._his)
         else:
             assert self._solver is not None
             self._solver.update(q=self._qs, l=self._los, u=self._his)
         self._vectors_synced = True
+
+    @property
+    def fused_ready(self) -> bool:
+        """True once OSQP is set up with the fast path (the fused RTI phases can be used)."""
+        return self._solver is not None and self._raw is not None
+
+    def push_fused(self, warm: bool) -> None:
+        """Send the values the fused preparation kernel wrote (scaled ``A`` data, ``q``,
+        ``l``, ``u``) to OSQP, and its scaled warm start if ``warm``."""
+        raw = self._raw
+        raw.update_data_mat(P_x=None, P_i=None, A_x=self._as.data, A_i=None)
+        raw.update_data_vec(q=self._qs, l=self._los, u=self._his)
+        if warm:
+            raw.warm_start(self._z_ws, self._y_ws)
+        self._p_dirty = self._a_dirty = False
+        self._vectors_synced = True
+
+    def solve_fused(self) -> QpSolution:
+        """Feedback solve after the fused kernel wrote the bound vectors: push ``l``/``u``,
+        solve, return OSQP's *scaled* ``z``/``y`` (the post kernel unscales them)."""
+        raw = self._raw
+        raw.update_data_vec(q=None, l=self._los, u=self._his)
+        raw.solve()
+        self._vectors_synced = False
+        info = raw.info
+        sol = raw.solution
+        return QpSolution(int(info.status_val), int(info.iter), sol.x, sol.y)
 
     def solve_feedback(self, x0: Array, row_hi: float, slack_hi: float) -> QpSolution:
         """Feedback phase after :meth:`push_all`: set ``x_0 = x0`` and the stability row's
@@ -328,7 +359,7 @@ class ShootingQp:
         if self._p_dirty or self._a_dirty:
             self.push_matrices()
         if self._raw is not None:
-            self._raw.update_data_vec(q=None, l=self._los, u=self._his)  # type: ignore[attr-defined]
+            self._raw.update_data_vec(q=None, l=self._los, u=self._his)
         else:
             assert self._solver is not None
             self._solver.update(l=self._los, u=self._his)
@@ -344,7 +375,7 @@ class ShootingQp:
         else:
             self._scaled_vectors()
             if self._raw is not None:
-                self._raw.update_data_vec(q=self._qs, l=self._los, u=self._his)  # type: ignore[attr-defined]
+                self._raw.update_data_vec(q=self._qs, l=self._los, u=self._his)
             else:
                 self._solver.update(q=self._qs, l=self._los, u=self._his)
             if self._p_dirty or self._a_dirty:
@@ -355,9 +386,9 @@ class ShootingQp:
     def _run(self) -> QpSolution:
         if self._raw is not None:
             raw = self._raw
-            raw.solve()  # type: ignore[attr-defined]
-            info = raw.info  # type: ignore[attr-defined]
-            sol = raw.solution  # type: ignore[attr-defined]
+            raw.solve()
+            info = raw.info
+            sol = raw.solution
             status, iters, zs, ys = info.status_val, info.iter, sol.x, sol.y
         else:
             assert self._solver is not None

@@ -15,8 +15,10 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from .ocp import ShootingController
-from .result import StepResult
+from . import kernels
+from .ocp import ShootingController, SolveOutcome
+from .qp import INF
+from .result import Fallback, StabilityInfo, Status, StepResult, Timing, status_from_osqp
 
 Array = NDArray[np.float64]
 
@@ -34,6 +36,10 @@ class RtiController(ShootingController):
         super().__init__(vehicle, reference, config)
         self._prepared_t: float | None = None
         self._prep_s = 0.0
+        self._fused_t: float | None = None  # time the fused preparation was done for
+        self._k0 = 0
+        self._yaw_branch = 0
+        self._policy_code = {"soften": 0, "fallback": 1, "drop": 2}[self.config.infeasible_policy]
 
     def prepare(self, t: float) -> None:
         """Preparation phase for the feedback at time ``t`` (s): shift, sample, linearize."""
@@ -48,6 +54,11 @@ class RtiController(ShootingController):
             self._prepared_t = None
             self._prep_s = 0.0
             return
+        if self._fused_ok and k <= 1 and self.qp.fused_ready:
+            self._prepare_fused(t, k == 1)
+            self._prepared_t = t
+            self._prep_s = time.perf_counter() - t0
+            return
         if k > 0:
             self._shift(k)
         self._ref = self._sample_reference(t)
@@ -57,6 +68,185 @@ class RtiController(ShootingController):
             self.qp.warm_start(self._z_guess(), self.y)
         self._prepared_t = t
         self._prep_s = time.perf_counter() - t0
+
+    def _prepare_fused(self, t: float, shift: bool) -> None:
+        """:meth:`prepare` in one compiled kernel + one OSQP update (see kernels.prepare_kernel)."""
+        qp = self.qp
+        cfg = self.config
+        k0 = self._cache_index(t)
+        c = self._cache
+        assert c is not None
+        has_y = self.y is not None
+        y = self.y if self.y is not None else self._y_zero
+        m, scale, l1 = kernels.prepare_kernel(
+            self.X,
+            self.U,
+            y,
+            self._y_shift,
+            shift,
+            has_y,
+            c.state,
+            c.eta_dot,
+            c.eta_ddot,
+            k0,
+            self._qx2,
+            qp.q,
+            self._k_dpsi,
+            self._k_du,
+            self._k_dv,
+            self._model.beta,
+            self._model.lin_full,
+            self._var_pos,
+            self._var_row,
+            self._var_col,
+            qp.Ax,
+            qp.lo,
+            qp.hi,
+            self._s,
+            self._f,
+            cfg.alpha1,
+            cfg.alpha2,
+            cfg.stability_constraint,
+            qp.a_pos_row,
+            self._a_hat,
+            self._u0_hat,
+            qp._s_ax,
+            qp._as.data,
+            qp._s_q,
+            qp._qs,
+            qp.scale_e,
+            qp._los,
+            qp._his,
+            INF,
+            qp._s_z,
+            qp._z_ws,
+            qp._s_y,
+            qp._y_ws,
+            self._nxt,
+            qp.row_stab,
+            cfg.u_max,
+        )
+        self._k0, self._yaw_branch = k0, m
+        self._a_hat_scale, self._a_hat_l1 = scale, l1
+        self._a_hat_l = self._a_hat.tolist()
+        self._u0_hat_l = self._u0_hat.tolist()
+        self._ref = None
+        self._tail_pending = False
+        qp.push_fused(has_y)
+        self._fused_t = t
+
+    def _feedback_fused(self, xa: Array, t: float, prep_s: float, t_start: float) -> StepResult:
+        """:meth:`feedback` after a fused preparation: one kernel before and one after the
+        OSQP solve; slow paths (fallbacks) go through the generic code."""
+        cfg = self.config
+        qp = self.qp
+        c = self._cache
+        assert c is not None
+        xb = self._xa_buf
+        b, v, vdl, feasible, softened, policy_fb = kernels.feedback_kernel(
+            xa,
+            float(self.X[0, 3]),
+            c.state,
+            c.eta_dot,
+            c.eta_ddot,
+            self._k0,
+            self._yaw_branch,
+            self._s,
+            self._f,
+            cfg.alpha1,
+            cfg.alpha2,
+            cfg.stability_constraint,
+            self._policy_code,
+            cfg.u_max,
+            self._a_hat,
+            self._u0_hat,
+            self._a_hat_scale,
+            self._a_hat_l1,
+            qp.lo,
+            qp.hi,
+            qp._los,
+            qp._his,
+            qp.scale_e,
+            qp.row_stab,
+            qp.row_slack,
+            INF,
+            xb,
+            self._a_buf,
+            self._h_buf,
+        )
+        self._fused_t = None
+        if not policy_fb:
+            sol = qp.solve_fused()
+            status = status_from_osqp(sol.status_val)
+            if status.ok:
+                finite, projected, au = kernels.post_kernel(
+                    sol.z,
+                    sol.y,
+                    qp._s_z,
+                    qp._s_y,
+                    self.X,
+                    self.U,
+                    self._y_store,
+                    self._a_buf,
+                    b,
+                    cfg.u_max,
+                    cfg.stability_constraint and feasible,
+                    self._u_buf,
+                )
+                if finite:
+                    self.y = self._y_store
+                    self._t_solution = t
+                    scale_row = float(np.abs(self._a_buf).sum()) + abs(b)
+                    active = cfg.stability_constraint and au - b >= -1e-4 * scale_row
+                    stab = StabilityInfo(
+                        cfg.stability_constraint,
+                        feasible,
+                        active,
+                        softened,
+                        projected,
+                        v,
+                        vdl + au - b,
+                        vdl,
+                    )
+                    fb_s = time.perf_counter() - t_start
+                    return StepResult(
+                        u0=self._u_buf.copy(),
+                        status=status,
+                        fallback=Fallback.NONE,
+                        x_pred=self.X.copy(),
+                        u_pred=self.U.copy(),
+                        qp_iterations=sol.iterations,
+                        sqp_iterations=1,
+                        timing=Timing(prep_s, fb_s, prep_s + fb_s),
+                        stability=stab,
+                        t_s=t,
+                    )
+                out_status, out_fb = Status.NUMERICAL_ERROR, Fallback.NON_FINITE_SOLUTION
+            else:
+                out_status, out_fb = status, Fallback.SOLVER_FAILED
+            iters = sol.iterations
+        else:
+            out_status, out_fb, sol, iters = (
+                Status.NOT_SOLVED,
+                Fallback.STABILITY_ROW_INFEASIBLE,
+                None,
+                0,
+            )
+        # slow path: a fallback, through the generic code
+        out = SolveOutcome(
+            out_status,
+            out_fb,
+            sol,
+            self._a_buf.tolist(),
+            b,
+            feasible,
+            softened,
+            v,
+            self._h_buf.tolist(),
+            vdl,
+        )
+        ref = self._window(self._k0, self._yaw_branch)
+        return self._finish(xb.copy(), t, ref, out, prep_s, t_start, iters, 1)
 
     def feedback(self, x: Array, t: float | None = None) -> StepResult:
         """Feedback phase: solve for the measured state ``x`` (8,) and return ``u_0``.
@@ -75,6 +265,10 @@ class RtiController(ShootingController):
         if xa.shape != (8,) or not math.isfinite(float(xa.sum())):  # NaN/inf anywhere -> sum
             self._prepared_t = None
             return self._invalid(tt, prep_s, t_start)
+        if self._fused_t is not None and self._fused_t == tt and self._prepared_t == tt:
+            self._prepared_t = None
+            return self._feedback_fused(xa, tt, prep_s, t_start)
+        self._fused_t = None
         xa = self._align_yaw(xa)
         if self._prepared_t is None or self._prepared_t != tt or self._ref is None:
             if not self.initialized:

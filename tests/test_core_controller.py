@@ -175,24 +175,33 @@ def test_iteration_cap_gives_saturated_lbsc_fallback():
         x = rk4_step(VEH, x, res.u0, 0.1, 5)
 
 
-def test_injected_nan_solution_falls_back_then_recovers(monkeypatch):
-    ctrl = RtiController(VEH, REF, NmpcConfig())
+@pytest.mark.parametrize("kernels", ["auto", "numpy"])
+def test_injected_nan_solution_falls_back_then_recovers(monkeypatch, kernels):
+    ctrl = RtiController(VEH, REF, NmpcConfig(kernels=kernels))
     x, _ = run_closed_loop(ctrl, VEH, 10)
-    real_solve = ctrl.qp.solve_feedback
+    qp = ctrl.qp
 
-    def broken(*args):
-        sol = real_solve(*args)
-        return QpSolution(sol.status_val, sol.iterations, np.full_like(sol.z, np.nan), sol.y)
+    def nan_version(fn):
+        def broken(*args):
+            sol = fn(*args)
+            return QpSolution(sol.status_val, sol.iterations, np.full_like(sol.z, np.nan), sol.y)
 
-    monkeypatch.setattr(ctrl.qp, "solve_feedback", broken)
+        return broken
+
+    real = {name: getattr(qp, name) for name in ("solve_feedback", "solve_fused")}
+    for name, fn in real.items():
+        monkeypatch.setattr(qp, name, nan_version(fn))
     res = ctrl.step(x, 1.0)
     assert res.status is Status.NUMERICAL_ERROR and res.fallback is Fallback.NON_FINITE_SOLUTION
     assert np.all(np.isfinite(res.u0)) and np.all(np.abs(res.u0) <= 1.0)
-    monkeypatch.setattr(ctrl.qp, "solve_feedback", real_solve)
+    for name, fn in real.items():
+        monkeypatch.setattr(qp, name, fn)
     x = rk4_step(VEH, x, res.u0, 0.1, 5)
     res2 = ctrl.step(x, 1.1)
     assert res2.status.ok and not res2.used_fallback
     assert np.all(np.isfinite(ctrl.X)) and np.all(np.isfinite(ctrl.y))
+    res3 = ctrl.step(rk4_step(VEH, x, res2.u0, 0.1, 5), 1.2)
+    assert res3.status.ok and not res3.used_fallback
 
 
 def test_infeasible_stability_row_is_softened_or_falls_back():

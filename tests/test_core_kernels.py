@@ -40,7 +40,9 @@ def test_project_kernel_equals_project_list(u, a, b):
 
 @pytest.mark.parametrize("horizon", [1, 7, 20])
 def test_linearization_kernel_fills_the_same_qp(horizon):
-    ctrls = [RtiController(VEH, REF, NmpcConfig(horizon=horizon, kernels=k)) for k in ("numba", "numpy")]
+    ctrls = [
+        RtiController(VEH, REF, NmpcConfig(horizon=horizon, kernels=k)) for k in ("numba", "numpy")
+    ]
     rng = np.random.default_rng(horizon)
     x = rng.normal(size=(horizon + 1, 8))
     u = rng.uniform(-1, 1, size=(horizon, 4))
@@ -58,7 +60,9 @@ def test_linearization_kernel_fills_the_same_qp(horizon):
 
 def test_closed_loop_is_identical_with_and_without_kernels():
     # accurate QPs, so that rounding differences are not amplified by early ADMM termination
-    osqp = OsqpSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=20000, time_limit_s=0.0, polishing=True)
+    osqp = OsqpSettings(
+        eps_abs=1e-10, eps_rel=1e-10, max_iter=20000, time_limit_s=0.0, polishing=True
+    )
     runs = []
     for k in ("numba", "numpy"):
         ctrl = RtiController(VEH, REF, NmpcConfig(kernels=k, osqp=osqp))
