@@ -56,6 +56,7 @@ class TimingRun:
     tracking_cost: float = 0.0
     max_abs_u: float = 0.0
     sample_period_s: float = 0.1
+    setup_s: float = 0.0
 
     def deadline_misses(self, budget_s: float | None = None) -> dict[str, int]:
         """Steps whose total time exceeded the sample period (and ``budget_s`` if given)."""
@@ -79,6 +80,7 @@ class TimingRun:
             "fallback_steps": self.fallback_steps,
             "tracking_cost": self.tracking_cost,
             "max_abs_u": self.max_abs_u,
+            "setup_ms": 1e3 * self.setup_s,
         }
 
 
@@ -93,7 +95,9 @@ def run_timing(
     on_step: Callable[[RtiController, Array, float, StepResult], None] | None = None,
 ) -> TimingRun:
     """Closed loop of ``steps`` samples at horizon ``horizon``; the plant is the nominal model
-    (RK4, 10 substeps). Preparation for sample k+1 runs right after command k is applied.
+    (RK4, 10 substeps). The controller is initialized (first guess, OSQP setup) before the
+    loop and that time is reported as ``setup_s``; every sample is then timed alike:
+    preparation for sample k+1 runs right after command k is applied.
 
     The tracking cost is ``sum_k |x_k - x_r(t_k)|_Q^2 + |u_k|_R^2`` (yaw error wrapped).
     ``on_step(controller, x, t, result)`` is called after each feedback (outside the timed phases),
@@ -103,6 +107,7 @@ def run_timing(
     cfg = (config if config is not None else NmpcConfig()).with_(horizon=horizon)
     ctrl = RtiController(veh, ref, cfg)
     x = np.zeros(8) if x0 is None else np.asarray(x0, dtype=float).copy()
+    setup_s = ctrl.initialize(x, 0.0)  # OSQP setup and the first guess, outside the loop
     prep = np.zeros(steps)
     fb = np.zeros(steps)
     tot = np.zeros(steps)
@@ -122,7 +127,7 @@ def run_timing(
     try:
         for k in range(steps):
             t = k * dt
-            res = ctrl.feedback(x, t) if k else ctrl.step(x, t)
+            res = ctrl.feedback(x, t)
             prep[k] = res.timing.preparation_s
             fb[k] = res.timing.feedback_s
             tot[k] = res.timing.total_s
@@ -142,4 +147,4 @@ def run_timing(
             gc.unfreeze()
             if gc_was_enabled:
                 gc.enable()
-    return TimingRun(horizon, prep, fb, tot, iters, statuses, fallbacks, cost, umax, dt)
+    return TimingRun(horizon, prep, fb, tot, iters, statuses, fallbacks, cost, umax, dt, setup_s)

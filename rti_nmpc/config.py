@@ -62,7 +62,9 @@ class OsqpSettings:
     iterations. ``check_termination`` is the interval (in iterations) of the
     convergence check. ``scaling`` is the number of Ruiz equilibration passes of our own
     fixed scaling, computed once at setup (OSQP's own scaling is off: it would be
-    recomputed at every matrix update). ``adaptive_rho_interval`` must be fixed
+    recomputed at every matrix update). ``check_dualgap`` adds OSQP 1.x's duality-gap test
+    to the termination check (off: the primal/dual residual tests decide, as in OSQP 0.6).
+    ``adaptive_rho_interval`` must be fixed
     (> 0) for deterministic behaviour; 0 lets OSQP choose it from measured time.
     """
 
@@ -78,6 +80,7 @@ class OsqpSettings:
     check_termination: int = 3
     polishing: bool = False
     scaling: int = 10
+    check_dualgap: bool = False
 
     def __post_init__(self) -> None:
         for name in ("eps_abs", "eps_rel"):
@@ -115,6 +118,7 @@ class OsqpSettings:
             "adaptive_rho_interval": self.adaptive_rho_interval,
             "check_termination": self.check_termination,
             "polishing": self.polishing,
+            "check_dualgap": self.check_dualgap,
             "scaling": self.scaling,
             "warm_starting": True,
             "verbose": False,

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import kernels
+from .errors import MeasurementError
 from .ocp import ShootingController, SolveOutcome
 from .qp import INF
 from .result import Fallback, StabilityInfo, Status, StepResult, Timing, status_from_osqp
@@ -40,6 +41,27 @@ class RtiController(ShootingController):
         self._k0 = 0
         self._yaw_branch = 0
         self._policy_code = {"soften": 0, "fallback": 1, "drop": 2}[self.config.infeasible_policy]
+
+    def initialize(self, x: Array, t: float) -> float:
+        """Build the first guess from the state ``x`` at time ``t`` (rollout of the saturated
+        LBSC law), fill the QP and run OSQP's one-time setup now, outside the control loop.
+
+        Optional: without it the first :meth:`feedback` does this work. Returns the seconds
+        it took."""
+        t0 = time.perf_counter()
+        xa = np.asarray(x, dtype=float)
+        if xa.shape != (8,) or not np.all(np.isfinite(xa)):
+            raise MeasurementError(f"initialize: x must be 8 finite numbers, got {x!r}")
+        self.reset()
+        self._rollout_guess(xa, self.reference.sample(t + self._stage_times, psi_hint=float(xa[3])))
+        self._t_solution = t
+        self._ref = self._sample_reference(t)
+        self._fill(self._ref)
+        self.qp.push_all()
+        self.qp.warm_start(self._z_guess(), None)
+        self._prepared_t = t
+        self._prep_s = 0.0
+        return time.perf_counter() - t0
 
     def prepare(self, t: float) -> None:
         """Preparation phase for the feedback at time ``t`` (s): shift, sample, linearize."""
