@@ -1,106 +1,234 @@
-"""``rti-nmpc profile``: closed-loop step times of the RTI controller (and other QP back-ends).
+"""``rti-nmpc profile``: solve-time profiling of the RTI controller, per horizon.
 
-    rti-nmpc profile [--horizons 7,20,50] [--steps 400] [--freeze-gc] [--no-stability]
-                     [--budget-ms B] [--backends osqp,proxqp,...] [--json]
+    rti-nmpc profile [SCENARIO] [--horizons 7,20,50] [--steps K] [--backend osqp,proxqp,...]
+                     [--no-stability] [--budget-ms B] [--json PATH] [--plot PATH]
+                     [--freeze-gc] [--cpu K]
 
-Runs :func:`rti_nmpc.benchmark.run_timing` (the paper's circle, nominal plant) per horizon
-and prints p50/p90/p99/max of preparation, feedback and total time; ``--json`` prints
-``{"horizons": [TimingRun.summary() + deadline misses, ...], "backends": {...}}``.
-``--backends`` re-solves every QP with other solvers through qpsolvers
-(:mod:`sim.backends`). Registered in :data:`sim.cli.EXTERNAL`.
+Runs the closed loop with the controller's own (nominal) model as the plant — the timing
+benchmark of the paper's circle by default; with SCENARIO, that scenario's reference,
+initial state and controller settings (obstacles included) — and reports, per horizon,
+p50/p90/p99/p99.9/max of preparation, feedback (measurement -> command) and total step
+time, QP iterations, solver status counts, fallbacks and deadline misses against the
+sample period and a budget. The controller is initialized (first guess, OSQP setup)
+before the loop; that one-time cost is reported as ``setup_ms``. ``--backend``
+re-solves every step's QP with other back-ends through qpsolvers (time of a cold solve
+and agreement of u0 with OSQP's), see :mod:`sim.backends`.
 
-NOTE (sim engineer): this file is a reconstruction. A first version written here by
-another session was overwritten by mistake; it was rebuilt from the APIs it used
-(``rti_nmpc.benchmark.run_timing``, ``TimingRun.summary``, ``sim.backends``).
+JSON (``--json``; ``-`` for stdout)::
+
+    {"scenario": str, "steps": int, "kernels": "numba"|"numpy", "budget_ms": float,
+     "horizons": [{"N": int,
+                   "total_ms": {"p50", "p90", "p99", "p999", "max"},
+                   "feedback_ms": {...}, "preparation_ms": {...},
+                   "qp_iters": {"p50", "max"}, "status_counts": {status: count},
+                   "fallback_steps": int, "tracking_cost": float, "max_abs_u": float,
+                   "setup_ms": float,
+                   "deadline_misses": {"sample_period": int, "budget": int},
+                   "backends": [{"solver", "median_ms", "p99_ms", "max_abs_du0",
+                                 "median_abs_du0", "failures"}]   # with --backend
+                  }]}
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
+from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from rti_nmpc import kernels
+from rti_nmpc.benchmark import TimingRun, run_timing
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register ``profile`` with the ``rti-nmpc`` command line."""
+    p = subparsers.add_parser(
+        "profile",
+        help="profile the controller's step time",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        default=None,
+        help="built-in scenario name or TOML path (default: the paper's circle)",
+    )
+    p.add_argument("--horizons", default="7,20,50", help="comma-separated N values")
+    p.add_argument("--steps", type=int, default=400, help="closed-loop samples per horizon")
+    p.add_argument(
+        "--backend",
+        default=None,
+        help="comma-separated qpsolvers back-ends to compare (e.g. osqp,proxqp,piqp,clarabel,daqp)",
+    )
+    p.add_argument("--no-stability", action="store_true", help="without the stability row")
+    p.add_argument(
+        "--budget-ms",
+        type=float,
+        default=1.0,
+        help="step-time budget for the miss count (default 1 ms)",
+    )
+    p.add_argument(
+        "--json", default=None, metavar="PATH", help="write the results as JSON ('-': stdout)"
+    )
+    p.add_argument("--plot", type=Path, default=None, help="write a histogram + time-vs-N figure")
+    p.add_argument(
+        "--freeze-gc", action="store_true", help="freeze and disable the garbage collector"
+    )
+    p.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU")
+    p.set_defaults(func=run_profile)
 
 
 def _horizons(text: str) -> list[int]:
     try:
-        hs = [int(v) for v in text.split(",") if v.strip()]
+        out = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise ValueError(f"--horizons {text!r}: give whole numbers separated by commas") from None
-    if not hs or any(h < 1 for h in hs):
-        raise ValueError(f"--horizons {text!r}: every horizon must be >= 1")
-    return hs
+        raise ValueError(
+            f"--horizons: {text!r} is not a comma-separated list of whole numbers"
+        ) from None
+    if not out or any(n < 1 for n in out):
+        raise ValueError(f"--horizons: {text!r}: give whole numbers >= 1, e.g. 7,20,50")
+    return out
 
 
-def profile(args: argparse.Namespace) -> int:
-    """Handler of the ``profile`` subcommand."""
-    from rti_nmpc import NmpcConfig
-    from rti_nmpc.benchmark import run_timing
-
-    if args.steps < 1:
-        raise ValueError("--steps must be >= 1")
+def run_profile(args: argparse.Namespace) -> int:
+    """Handler of ``rti-nmpc profile``."""
     horizons = _horizons(args.horizons)
-    cfg = NmpcConfig(stability_constraint=not args.no_stability)
-    budget = args.budget_ms / 1e3 if args.budget_ms is not None else None
-    comparison = None
-    if args.backends:
-        from .backends import BackendComparison, available_backends
+    if args.steps < 2:
+        raise ValueError("--steps: give at least 2 samples")
+    if args.cpu is not None:
+        try:
+            os.sched_setaffinity(0, {args.cpu})
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"--cpu {args.cpu}: cannot pin to that CPU ({exc})") from None
+    backends: list[str] = []
+    if args.backend:
+        from .backends import available_backends
 
-        wanted = [b.strip() for b in args.backends.split(",") if b.strip()]
-        have = set(available_backends())
-        missing = [b for b in wanted if b not in have]
+        backends = [b.strip() for b in args.backend.split(",") if b.strip()]
+        avail = available_backends()
+        missing = [b for b in backends if b not in avail]
         if missing:
             raise ValueError(
-                f"back-end(s) not available: {', '.join(missing)} "
-                "(pip install 'rti-nmpc[backends]')"
+                f"--backend: not installed: {', '.join(missing)} (available: "
+                f"{', '.join(avail) or 'none'}); pip install 'rti-nmpc[backends]'"
             )
-        comparison = BackendComparison(wanted)
-    out: dict[str, Any] = {"horizons": []}
-    if not args.json:
-        print(f"{'N':>3} {'phase':>12} {'p50':>8} {'p90':>8} {'p99':>8} {'max':>8}   (ms)")
-    for n in horizons:
-        run = run_timing(n, args.steps, cfg, freeze_gc=args.freeze_gc,
-                         on_step=comparison)  # fmt: skip
-        s = run.summary()
-        s["deadline_misses"] = run.deadline_misses(budget)
-        out["horizons"].append(s)
-        if args.json:
-            continue
-        for phase in ("preparation_ms", "feedback_ms", "total_ms"):
-            st = s[phase]
-            assert isinstance(st, dict)
-            print(
-                f"{n:>3} {phase[:-3]:>12} {st['p50']:8.3f} {st['p90']:8.3f} "
-                f"{st['p99']:8.3f} {st['max']:8.3f}"
-            )
-        print(
-            f"{'':>3} qp iterations p50 {s['qp_iters']['p50']:.0f} "  # type: ignore[index]
-            f"max {s['qp_iters']['max']}, fallbacks {s['fallback_steps']}, "  # type: ignore[index]
-            f"deadline misses {s['deadline_misses']}"
-        )
-    if comparison is not None:
-        out["backends"] = {name: st.summary() for name, st in comparison.stats.items()}
-        if not args.json:
-            for name, summ in out["backends"].items():
-                print(f"  {name:10s} {summ}")
-    if args.json:
-        from .metrics import json_safe
+    kw: dict[str, Any] = {}
+    name = "circle (nominal plant, paper defaults)"
+    from rti_nmpc import NmpcConfig
 
-        print(json.dumps(json_safe(out), indent=2))
+    cfg = NmpcConfig()
+    if args.scenario is not None:
+        from .scenario import load_scenario
+
+        sc = load_scenario(args.scenario)
+        name = sc.name
+        cfg = sc.nmpc
+        kw = {
+            "vehicle": sc.controller_vehicle,
+            "reference": sc.reference(),
+            "x0": np.asarray(sc.x0),
+        }
+    if args.no_stability:
+        cfg = cfg.with_(stability_constraint=False)
+    kernels.warm_up()
+    results: list[dict[str, Any]] = []
+    runs: list[TimingRun] = []
+    quiet = args.json == "-"
+    for n in horizons:
+        hook = None
+        if backends:
+            from .backends import BackendComparison
+
+            hook = BackendComparison(backends)
+        run = run_timing(n, args.steps, config=cfg, freeze_gc=args.freeze_gc, on_step=hook, **kw)
+        runs.append(run)
+        s = run.summary()
+        s["deadline_misses"] = run.deadline_misses(args.budget_ms / 1e3)
+        if hook is not None:
+            s["backends"] = [st.summary() for st in hook.stats.values()]
+        results.append(s)
+        if not quiet:
+            _print(s, args.budget_ms)
+    out = {
+        "scenario": name,
+        "steps": args.steps,
+        "budget_ms": args.budget_ms,
+        "kernels": "numba" if kernels.HAVE_NUMBA else "numpy",
+        "horizons": results,
+    }
+    if args.json == "-":
+        json.dump(out, sys.stdout, indent=2)
+        print()
+    elif args.json is not None:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(out, indent=2))
+    if args.plot is not None:
+        plot_profile(runs, args.plot)
     return 0
 
 
-def add_parser(subparsers: Any) -> None:
-    """Register ``profile`` (called by :func:`sim.cli.build_parser` when it is used)."""
-    p = subparsers.add_parser(
-        "profile",
-        help="closed-loop step times of the RTI controller",
-        description=__doc__.splitlines()[0] if __doc__ else None,
+def _print(s: dict[str, Any], budget_ms: float) -> None:
+    print(f"N = {s['N']}  (setup {s['setup_ms']:.1f} ms, not counted)")
+    print(f"  {'phase':<12}{'p50':>9}{'p90':>9}{'p99':>9}{'p99.9':>9}{'max':>9}  ms")
+    for key in ("preparation_ms", "feedback_ms", "total_ms"):
+        st = s[key]
+        print(
+            f"  {key[:-3]:<12}"
+            + "".join(f"{st[k]:9.3f}" for k in ("p50", "p90", "p99", "p999", "max"))
+        )
+    dm = s["deadline_misses"]
+    print(
+        f"  qp iterations p50 {s['qp_iters']['p50']:.0f} max {s['qp_iters']['max']}; "
+        f"statuses {s['status_counts']}; fallbacks {s['fallback_steps']}; "
+        f"misses: {dm['sample_period']} > sample period, {dm.get('budget', 0)} > {budget_ms:g} ms; "
+        f"tracking cost {s['tracking_cost']:.3f}"
     )
-    p.add_argument("--horizons", default="7,20,50", help="comma-separated horizons N")
-    p.add_argument("--steps", type=int, default=400, help="samples per run")
-    p.add_argument("--freeze-gc", action="store_true", help="freeze/disable the GC while timing")
-    p.add_argument("--no-stability", action="store_true", help="without the stability row")
-    p.add_argument("--budget-ms", type=float, help="also count steps over this budget")
-    p.add_argument("--backends", help="re-solve each QP with these qpsolvers back-ends")
-    p.add_argument("--json", action="store_true", help="machine-readable output")
-    p.set_defaults(func=profile)
+    for b in s.get("backends", []):
+        med = "n/a" if b["median_ms"] is None else f"{b['median_ms']:.3f} ms"
+        du = (
+            "n/a"
+            if b["max_abs_du0"] is None
+            else f"{b['median_abs_du0']:.1e} / {b['max_abs_du0']:.1e}"
+        )
+        print(
+            f"  backend {b['solver']:<9} median {med:>10}  |u0-u0_osqp| median/max {du}  "
+            f"failures {b['failures']}"
+        )
+
+
+def plot_profile(runs: list[TimingRun], path: Path) -> None:
+    """Histogram of total step time per horizon and median/p99 vs N (from the timing runs)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for run in runs:
+        ax1.hist(1e3 * run.total_s, bins=60, alpha=0.55, label=f"N = {run.horizon}")
+    ax1.set_xlabel("total step time [ms]")
+    ax1.set_ylabel("steps")
+    ax1.set_title("step-time histogram")
+    ax1.legend()
+    ns = [r.horizon for r in runs]
+    phases = (("total_s", "-o", "C0"), ("feedback_s", "--s", "C1"), ("preparation_s", ":^", "C2"))
+    for phase, style, color in phases:
+        med = [1e3 * float(np.median(getattr(r, phase))) for r in runs]
+        p99 = [1e3 * float(np.percentile(getattr(r, phase), 99)) for r in runs]
+        ax2.plot(ns, med, style, color=color, label=f"{phase[:-2]} median")
+        ax2.plot(ns, p99, style, color=color, alpha=0.35, label=f"{phase[:-2]} p99")
+    ax2.set_xlabel("horizon N")
+    ax2.set_ylabel("time [ms]")
+    ax2.set_title("time vs N")
+    ax2.grid(True, alpha=0.3)
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,386 @@
+"""``rti-nmpc`` command line: ``sim``, ``compare``, ``plot``, ``scenarios`` (+ external hooks).
+
+    rti-nmpc sim SCENARIO [overrides] [--out DIR] [--json PATH] [--plot] [--format png|svg|pdf]
+    rti-nmpc compare SCENARIO [--out DIR] [--format png|svg|pdf] [--set NAME] [--duration S]
+    rti-nmpc plot LOG.npz [LOG.npz ...] [--out DIR] [--format ...]
+    rti-nmpc scenarios
+
+SCENARIO is a built-in name (``rti-nmpc scenarios`` lists them) or a path to a TOML file.
+Other packages register more subcommands through :data:`EXTERNAL`: each entry maps a
+subcommand to ``"module:function"``; the function is called as ``function(subparsers)``,
+must add its parser (named like the key) with ``set_defaults(func=handler)`` and
+``handler(args) -> int``. The module is imported only when its subcommand is used; if
+the import fails the command prints one error line and exits 2.
+
+Bad input (scenario file, option value) prints one line ``rti-nmpc: error: ...`` on
+stderr and exits 2; never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from rti_nmpc.errors import RtiNmpcError
+
+PROG = "rti-nmpc"
+
+#: subcommand -> ("module:function", one-line help); imported lazily.
+EXTERNAL: dict[str, tuple[str, str]] = {
+    "fly": (
+        "bridge.cli:add_fly_parser",
+        "fly a scenario against a MAVLink endpoint (needs pymavlink)",
+    ),
+    "plant": ("bridge.cli:add_plant_parser", "run the MAVLink plant stub (needs pymavlink)"),
+    "identify": ("bridge.identify_cli:add_parser", "identify K/tau of a vehicle from a flight log"),
+    "profile": ("sim.profile:add_parser", "profile the controller's step time"),
+}
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+class UsageError(Exception):
+    """A command-line problem reported as one line and exit code 2."""
+
+
+def _one_line(msg: object) -> str:
+    return " ".join(str(msg).split())
+
+
+def _error(msg: object) -> int:
+    print(f"{PROG}: error: {_one_line(msg)}", file=sys.stderr)
+    return 2
+
+
+# -- sim -------------------------------------------------------------------------------------
+def _add_overrides(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("overrides (take precedence over the scenario file)")
+    g.add_argument(
+        "--controller",
+        choices=("nmpc", "sqp", "lbsc"),
+        help="controller: nmpc (RTI), sqp (iterated to convergence) or lbsc",
+    )
+    g.add_argument("--horizon", type=int, metavar="N", help="prediction horizon N")
+    g.add_argument(
+        "--stability",
+        dest="stability",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="stability constraint (1d) on/off (--no-stability)",
+    )
+    g.add_argument(
+        "--obstacle-cost",
+        dest="obstacle_cost",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="obstacle cost on/off (--no-obstacle-cost)",
+    )
+    g.add_argument("--vt", type=float, metavar="V", help="timing law slope v_t (theta = v_t t)")
+    g.add_argument("--duration", type=float, metavar="S", help="simulated time, s")
+    g.add_argument(
+        "--gain-error",
+        type=float,
+        metavar="E",
+        help="plant gain factor on every K (1.3 = the paper's 30 %% error)",
+    )
+    g.add_argument("--seed", type=int, metavar="K", help="measurement-noise seed")
+
+
+def _load(args: argparse.Namespace) -> Any:
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    return sc.with_overrides(
+        controller=getattr(args, "controller", None),
+        horizon=getattr(args, "horizon", None),
+        stability_constraint=getattr(args, "stability", None),
+        obstacle_cost=getattr(args, "obstacle_cost", None),
+        v_t=getattr(args, "vt", None),
+        duration_s=getattr(args, "duration", None),
+        gain_error=getattr(args, "gain_error", None),
+        seed=getattr(args, "seed", None),
+    )
+
+
+def _default_out(name: str) -> Path:
+    return Path("rti-nmpc-out") / name
+
+
+def _summary(m: dict[str, Any]) -> str:
+    def f(v: Any, unit: str = "") -> str:
+        if v is None:
+            return "n/a"
+        if isinstance(v, bool):
+            return "yes" if v else "no"
+        return f"{v:.4g}{unit}" if isinstance(v, float) else f"{v}{unit}"
+
+    st = m["step_time_ms"]
+    parts = [
+        f"rmse {f(m['rmse_pos_m'], ' m')} (tail {f(m['rmse_pos_tail_m'], ' m')})",
+        f"converged at {f(m['converge_time_s'], ' s')}",
+        f"max|u| {f(m['max_abs_u'])}, saturated {f(100 * m['saturation_fraction'])} %",
+        f"diverged {f(m['diverged'])}",
+    ]
+    if m["min_obstacle_clearance_m"] is not None:
+        parts.append(
+            f"clearance {f(m['min_obstacle_clearance_m'], ' m')}, collided {f(m['collided'])}"
+        )
+    parts.append(
+        f"fallbacks {m['fallback_steps']}, row infeasible {m['stability_row_infeasible_steps']}"
+    )
+    parts.append(f"step {f(st['median'])} / {f(st['p99'])} / {f(st['max'])} ms (median/p99/max)")
+    return "\n  ".join(parts)
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from .metrics import compute_metrics, json_safe
+    from .runner import ProgressBar, run
+
+    sc = _load(args)
+    if args.plot:
+        from .plots import available
+
+        if not available():
+            raise UsageError("--plot needs matplotlib: pip install 'rti-nmpc[plot]'")
+    bar = ProgressBar(f"{sc.name} ({sc.controller_kind})") if not args.quiet else None
+    log = run(sc, progress=bar)
+    metrics = compute_metrics(log)
+    out_dir = Path(args.out) if args.out else (_default_out(sc.name) if args.plot else None)
+    files: list[str] = []
+    if out_dir is not None:
+        files.append(str(log.save(out_dir / f"{sc.name}.npz")))
+        files.append(str(log.save_csv(out_dir / f"{sc.name}.csv")))
+    if args.plot and out_dir is not None:
+        from .plots import save_figures
+
+        files += [
+            str(p)
+            for p in save_figures(
+                [log],
+                out_dir,
+                prefix=sc.name,
+                fmt=args.format,
+                title=f"{sc.name} ({sc.controller_kind})",
+            )
+        ]
+    payload = json_safe(
+        {
+            "scenario": sc.to_mapping(),
+            "controller": sc.controller_mapping(),
+            "metrics": metrics,
+            "files": files,
+        }
+    )
+    if args.json:
+        text = json.dumps(payload, indent=2) + "\n"
+        if args.json == "-":
+            sys.stdout.write(text)
+        else:
+            pj = Path(args.json)
+            pj.parent.mkdir(parents=True, exist_ok=True)
+            pj.write_text(text)
+            files.append(str(pj))
+    if not args.quiet and args.json != "-":
+        print(f"{sc.name} ({sc.controller_kind}, {sc.duration_s:g} s):\n  {_summary(metrics)}")
+        for fp in files:
+            print(f"  wrote {fp}")
+    return 0
+
+
+# -- compare ---------------------------------------------------------------------------------
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from .compare import markdown_table, run_set, save_results
+    from .plots import available
+
+    sc = _load(args)
+    if not available() and not args.no_plots:
+        raise UsageError(
+            "compare draws figures with matplotlib: pip install 'rti-nmpc[plot]' "
+            "(or pass --no-plots)"
+        )
+    res = run_set(sc, args.set, progress=not args.quiet)
+    out = Path(args.out) if args.out else _default_out(f"compare-{sc.name}")
+    files = save_results(res, out, fmt=args.format, plots=not args.no_plots)
+    print(f"# {sc.name}: comparison ({sc.duration_s:g} s)\n")
+    print(markdown_table(res.rows))
+    if not args.quiet:
+        print(f"\nwrote {len(files)} files to {out}/")
+    return 0
+
+
+# -- plot ------------------------------------------------------------------------------------
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from .compare import markdown_table
+    from .log import SimLog
+    from .metrics import compute_metrics
+    from .plots import available, save_figures
+
+    if not available():
+        raise UsageError("plot needs matplotlib: pip install 'rti-nmpc[plot]'")
+    logs = []
+    for p in args.logs:
+        try:
+            logs.append(SimLog.load(p))
+        except (OSError, KeyError, ValueError) as exc:
+            raise UsageError(f"{p}: not a readable SimLog ({exc})") from None
+    out = Path(args.out) if args.out else Path(args.logs[0]).parent
+    paths = save_figures(logs, out, prefix=args.prefix or "", fmt=args.format)
+    rows = [{"label": lg.name, "metrics": compute_metrics(lg)} for lg in logs]
+    print(markdown_table(rows))
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+
+def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from .scenario import SCENARIO_DIR, builtin_scenarios, load_scenario
+
+    for name in builtin_scenarios():
+        sc = load_scenario(name)
+        print(f"{name:20s} {sc.description}")
+    print(f"\n(files in {SCENARIO_DIR})")
+    return 0
+
+
+# -- parser ----------------------------------------------------------------------------------
+def _external_stub(name: str) -> Handler:
+    def handler(args: argparse.Namespace) -> int:  # pragma: no cover - replaced when loaded
+        return _error(f"subcommand {name!r} is not available")
+
+    return handler
+
+
+def _load_external(name: str, subparsers: Any) -> None:
+    target, _ = EXTERNAL[name]
+    mod_name, _, fn_name = target.partition(":")
+    try:
+        mod = importlib.import_module(mod_name)
+        fn = getattr(mod, fn_name)
+        fn(subparsers)
+    except ImportError as exc:
+        missing = getattr(exc, "name", None) or str(exc)
+        hint = " (pip install 'rti-nmpc[mavlink]')" if "mavlink" in str(missing) else ""
+        raise UsageError(
+            f"subcommand {name!r} is not available: cannot import {missing}{hint}"
+        ) from None
+    except AttributeError:
+        raise UsageError(f"subcommand {name!r} is not available: {target} not found") from None
+
+
+def build_parser(load_external: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser; ``load_external`` names the external subcommand to import."""
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Real-time-iteration Lyapunov NMPC for quadrotors: simulation, "
+        "comparison with the paper's Appendix F, and tools.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser(
+        "sim",
+        help="simulate one scenario in closed loop",
+        description="Simulate SCENARIO (a built-in name or a TOML path).",
+    )
+    p.add_argument("scenario", metavar="SCENARIO")
+    _add_overrides(p)
+    p.add_argument("--out", metavar="DIR", help="write the log (.npz, .csv) and figures here")
+    p.add_argument(
+        "--json",
+        metavar="PATH",
+        help="write scenario, controller and metrics as JSON ('-': stdout)",
+    )
+    p.add_argument(
+        "--plot",
+        action="store_true",
+        help=f"draw the figures (into --out, default {_default_out('<name>')})",
+    )
+    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png", help="figure format")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=_cmd_sim)
+
+    p = sub.add_parser(
+        "compare",
+        help="run the paper's comparison set for a scenario",
+        description="circle: NMPC vs LBSC; sine-gust: NMPC N=7, N=2 with/without the "
+        "stability constraint, LBSC; gap: v_t 0.3/0.6 with/without "
+        "the obstacle cost.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO")
+    p.add_argument(
+        "--out", metavar="DIR", help=f"output directory (default {_default_out('compare-<name>')})"
+    )
+    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png", help="figure format")
+    p.add_argument(
+        "--set", metavar="NAME", help="comparison set to use (default: by scenario name)"
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="override the simulated time, s")
+    p.add_argument("--gain-error", type=float, metavar="E", help="override the plant gain factor")
+    p.add_argument("--seed", type=int, metavar="K", help="measurement-noise seed")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("plot", help="draw the figures from saved logs (.npz)")
+    p.add_argument("logs", nargs="+", metavar="LOG")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: the first log's)")
+    p.add_argument("--prefix", metavar="NAME", help="file name prefix")
+    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png")
+    p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("scenarios", help="list the built-in scenarios")
+    p.set_defaults(func=_cmd_scenarios)
+
+    for name, (_, help_text) in EXTERNAL.items():
+        if name == load_external:
+            _load_external(name, sub)
+        else:
+            sp = sub.add_parser(name, help=help_text, add_help=False)
+            sp.set_defaults(func=_external_stub(name))
+    return parser
+
+
+def _command_of(argv: Sequence[str]) -> str | None:
+    for a in argv:
+        if not a.startswith("-"):
+            return a
+    return None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``rti-nmpc``; returns the exit code (0 ok, 2 bad input)."""
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    cmd = _command_of(args_list)
+    try:
+        parser = build_parser(cmd if cmd in EXTERNAL else None)
+    except UsageError as exc:
+        return _error(exc)
+    try:
+        args = parser.parse_args(args_list)
+    except SystemExit as exc:  # argparse already printed usage and the error
+        return int(exc.code) if isinstance(exc.code, int) else 2
+    if getattr(args, "func", None) is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args))
+    except UsageError as exc:
+        return _error(exc)
+    except (RtiNmpcError, ValueError) as exc:
+        return _error(exc)
+    except OSError as exc:
+        return _error(f"{exc.filename or ''}: {exc.strerror or exc}" if exc.filename else exc)
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

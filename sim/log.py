@@ -1,0 +1,311 @@
+"""Per-sample log of a closed-loop run (simulated or flown), saved as ``.npz`` and ``.csv``.
+
+Plots and metrics are computed from a :class:`SimLog` only, never from a live
+controller, so the same code serves simulations and real flights (the MAVLink bridge
+records its flights with :class:`LogRecorder`). This module does not import the
+controllers: a step result is read by duck typing (``status.value``,
+``fallback.value``, ``stability.*``, ``timing.*``, ``qp_iterations``).
+
+Row ``k`` describes the sample at ``t[k]``: the true state (``state``; for a flight,
+the best estimate), the measurement the controller used (``measured``), the
+reference, the command computed from that measurement (``input``) and the step's
+diagnostics. Unknown quantities are NaN (floats), ``""`` (strings) or False.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+STATE_NAMES = ("x", "y", "z", "psi", "u", "v", "w", "r")
+INPUT_NAMES = ("u_x", "u_y", "u_z", "u_psi")
+FORMAT_VERSION = 1
+
+#: (name, per-row shape, kind) of every array column; kind f = float, i = int, b = bool, s = str
+COLUMNS: tuple[tuple[str, tuple[int, ...], str], ...] = (
+    ("t", (), "f"),
+    ("state", (8,), "f"),
+    ("measured", (8,), "f"),
+    ("reference", (8,), "f"),
+    ("input", (4,), "f"),
+    ("wind", (3,), "f"),
+    ("V", (), "f"),
+    ("vdot", (), "f"),
+    ("vdot_lbsc", (), "f"),
+    ("status", (), "s"),
+    ("fallback", (), "s"),
+    ("stab_enabled", (), "b"),
+    ("stab_feasible", (), "b"),
+    ("stab_active", (), "b"),
+    ("stab_softened", (), "b"),
+    ("stab_projected", (), "b"),
+    ("qp_iterations", (), "i"),
+    ("sqp_iterations", (), "i"),
+    ("prep_s", (), "f"),
+    ("feedback_s", (), "f"),
+    ("total_s", (), "f"),
+)
+_KIND_DTYPE = {"f": np.float64, "i": np.int64, "b": np.bool_}
+
+
+@dataclass
+class SimLog:
+    """Arrays of a run, one row per controller sample, plus a JSON-able ``meta`` dict.
+
+    ``meta`` holds at least ``name`` (label of the run), ``dt_s``, ``u_max`` and
+    ``obstacles`` (list of ``{center_m, radius_m}``); simulations add ``scenario`` and
+    ``controller`` (the resolved settings).
+    """
+
+    t: Array
+    state: Array
+    measured: Array
+    reference: Array
+    input: Array
+    wind: Array
+    V: Array
+    vdot: Array
+    vdot_lbsc: Array
+    status: NDArray[np.str_]
+    fallback: NDArray[np.str_]
+    stab_enabled: NDArray[np.bool_]
+    stab_feasible: NDArray[np.bool_]
+    stab_active: NDArray[np.bool_]
+    stab_softened: NDArray[np.bool_]
+    stab_projected: NDArray[np.bool_]
+    qp_iterations: NDArray[np.int64]
+    sqp_iterations: NDArray[np.int64]
+    prep_s: Array
+    feedback_s: Array
+    total_s: Array
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.t)
+        for name, shape, kind in COLUMNS:
+            arr = getattr(self, name)
+            arr = (
+                np.asarray(arr, dtype=str)
+                if kind == "s"
+                else np.asarray(arr, dtype=_KIND_DTYPE[kind])
+            )
+            if arr.shape != (n, *shape):
+                raise ValueError(f"SimLog.{name}: shape {arr.shape}, expected {(n, *shape)}")
+            setattr(self, name, arr)
+
+    # -- convenience --------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def name(self) -> str:
+        """Label of the run."""
+        return str(self.meta.get("name", "run"))
+
+    @property
+    def u_max(self) -> float:
+        """The input bound the run was flown with (default 1)."""
+        return float(self.meta.get("u_max", 1.0))
+
+    @property
+    def obstacles(self) -> list[tuple[tuple[float, float], float]]:
+        """Obstacles as ``((x, y), r_s)`` pairs."""
+        out = []
+        for o in self.meta.get("obstacles", []) or []:
+            c = o["center_m"]
+            out.append(((float(c[0]), float(c[1])), float(o["radius_m"])))
+        return out
+
+    @property
+    def position_error(self) -> Array:
+        """Euclidean position error ``|p - p_r|`` per sample, m."""
+        return np.linalg.norm(self.state[:, :3] - self.reference[:, :3], axis=1)
+
+    # -- I/O ----------------------------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        """Write ``.npz`` (no pickles; ``meta`` as JSON). Returns the path written."""
+        p = Path(path)
+        if p.suffix != ".npz":
+            p = p.with_suffix(".npz")
+        p.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {name: getattr(self, name) for name, _, _ in COLUMNS}
+        meta = json.dumps({"format_version": FORMAT_VERSION, **self.meta})
+        np.savez_compressed(p, meta=np.array(meta), **arrays)
+        return p
+
+    @classmethod
+    def load(cls, path: str | Path) -> SimLog:
+        """Read a log written by :meth:`save`."""
+        with np.load(Path(path), allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            meta.pop("format_version", None)
+            kwargs: dict[str, Any] = {}
+            n = data["t"].shape[0]
+            for name, shape, kind in COLUMNS:
+                if name in data.files:
+                    kwargs[name] = data[name]
+                else:  # tolerate logs from older writers
+                    kwargs[name] = _blank(n, shape, kind)
+        return cls(meta=meta, **kwargs)
+
+    def save_csv(self, path: str | Path) -> Path:
+        """Write one CSV row per sample (times in s, step times in ms)."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        header = (
+            ["t_s"]
+            + list(STATE_NAMES)
+            + [f"{n}_meas" for n in STATE_NAMES]
+            + [f"{n}_ref" for n in STATE_NAMES]
+            + list(INPUT_NAMES)
+            + [
+                "wind_x",
+                "wind_y",
+                "wind_z",
+                "V",
+                "vdot",
+                "vdot_lbsc",
+                "pos_err_m",
+                "status",
+                "fallback",
+                "stab_enabled",
+                "stab_feasible",
+                "stab_active",
+                "stab_softened",
+                "stab_projected",
+                "qp_iterations",
+                "sqp_iterations",
+                "prep_ms",
+                "feedback_ms",
+                "total_ms",
+            ]
+        )
+        err = self.position_error
+        with p.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(header)
+            for k in range(len(self)):
+                row: list[Any] = [f"{self.t[k]:.6f}"]
+                row += [f"{v:.9g}" for v in self.state[k]]
+                row += [f"{v:.9g}" for v in self.measured[k]]
+                row += [f"{v:.9g}" for v in self.reference[k]]
+                row += [f"{v:.9g}" for v in self.input[k]]
+                row += [f"{v:.9g}" for v in self.wind[k]]
+                row += [
+                    f"{self.V[k]:.9g}",
+                    f"{self.vdot[k]:.9g}",
+                    f"{self.vdot_lbsc[k]:.9g}",
+                    f"{err[k]:.9g}",
+                    self.status[k],
+                    self.fallback[k],
+                ]
+                row += [
+                    int(getattr(self, n)[k])
+                    for n in (
+                        "stab_enabled",
+                        "stab_feasible",
+                        "stab_active",
+                        "stab_softened",
+                        "stab_projected",
+                    )
+                ]
+                row += [int(self.qp_iterations[k]), int(self.sqp_iterations[k])]
+                row += [
+                    f"{1e3 * self.prep_s[k]:.4f}",
+                    f"{1e3 * self.feedback_s[k]:.4f}",
+                    f"{1e3 * self.total_s[k]:.4f}",
+                ]
+                w.writerow(row)
+        return p
+
+
+def _blank(n: int, shape: tuple[int, ...], kind: str) -> Any:
+    if kind == "f":
+        return np.full((n, *shape), np.nan)
+    if kind == "i":
+        return np.zeros((n, *shape), dtype=np.int64)
+    if kind == "b":
+        return np.zeros((n, *shape), dtype=bool)
+    return np.full((n, *shape), "", dtype="<U1")
+
+
+class LogRecorder:
+    """Accumulates rows and builds a :class:`SimLog` (for simulations and flights).
+
+    Args:
+        meta: the log's metadata (see :class:`SimLog`).
+    """
+
+    def __init__(self, meta: Mapping[str, Any] | None = None) -> None:
+        self.meta: dict[str, Any] = dict(meta or {})
+        self._rows: dict[str, list[Any]] = {name: [] for name, _, _ in COLUMNS}
+
+    def __len__(self) -> int:
+        return len(self._rows["t"])
+
+    def add(
+        self,
+        t: float,
+        state: Array,
+        reference: Array,
+        u: Array,
+        result: Any = None,
+        measured: Array | None = None,
+        wind: Array | None = None,
+    ) -> None:
+        """Append the sample at ``t``.
+
+        ``result`` is a controller step result (duck-typed; None for an open-loop log);
+        ``measured`` defaults to ``state``; ``wind`` (3,) to NaN.
+        """
+        r = self._rows
+        st = np.asarray(state, dtype=float)
+        r["t"].append(float(t))
+        r["state"].append(st)
+        r["measured"].append(st if measured is None else np.asarray(measured, dtype=float))
+        r["reference"].append(np.asarray(reference, dtype=float))
+        r["input"].append(np.asarray(u, dtype=float))
+        r["wind"].append(np.full(3, np.nan) if wind is None else np.asarray(wind, dtype=float))
+        if result is None:
+            for name, shape, kind in COLUMNS[6:]:
+                r[name].append(_blank(1, shape, kind)[0])
+            return
+        stab = getattr(result, "stability", None)
+        timing = getattr(result, "timing", None)
+        r["V"].append(float(getattr(stab, "v", np.nan)))
+        r["vdot"].append(float(getattr(stab, "vdot", np.nan)))
+        r["vdot_lbsc"].append(float(getattr(stab, "vdot_lbsc", np.nan)))
+        status = getattr(result, "status", "")
+        fallback = getattr(result, "fallback", "")
+        r["status"].append(str(getattr(status, "value", status)))
+        r["fallback"].append(str(getattr(fallback, "value", fallback)))
+        for name in ("enabled", "feasible", "active", "softened", "projected"):
+            r[f"stab_{name}"].append(bool(getattr(stab, name, False)))
+        r["qp_iterations"].append(int(getattr(result, "qp_iterations", 0)))
+        r["sqp_iterations"].append(int(getattr(result, "sqp_iterations", 0)))
+        r["prep_s"].append(float(getattr(timing, "preparation_s", np.nan)))
+        r["feedback_s"].append(float(getattr(timing, "feedback_s", np.nan)))
+        r["total_s"].append(float(getattr(timing, "total_s", np.nan)))
+
+    def finish(self) -> SimLog:
+        """The log so far."""
+        n = len(self)
+        arrays: dict[str, Any] = {}
+        for name, shape, kind in COLUMNS:
+            vals = self._rows[name]
+            if not vals:
+                arrays[name] = _blank(0, shape, kind)
+            elif kind == "s":
+                arrays[name] = np.asarray(vals, dtype=str)
+            else:
+                arrays[name] = np.asarray(vals, dtype=_KIND_DTYPE[kind]).reshape((n, *shape))
+        return SimLog(meta=dict(self.meta), **arrays)
