@@ -1,0 +1,12 @@
+"""MAVLink bridge of rti-nmpc: fly the controller against ArduPilot/PX4 (or the plant stub).
+
+Modules: :mod:`bridge.frames` (every frame conversion, pure), :mod:`bridge.setpoint`
+(SET_POSITION_TARGET_LOCAL_NED type_mask and fields), :mod:`bridge.dialect` (ArduPilot and
+PX4 modes and rules), :mod:`bridge.mavlink_io` (the link: heartbeat, filtering, signing,
+streams, commands, .tlog), :mod:`bridge.runner` (the flight), :mod:`bridge.stub` (the
+SITL-like plant stub, a test double of an autopilot), :mod:`bridge.cli` (``fly``/``plant``),
+:mod:`bridge.identify_cli` (``identify``: K/tau from a log), :mod:`bridge.testing` (the stub and
+a flight in one process, for tests), :mod:`bridge._simapi` (the one place that imports ``sim``).
+
+Importing the package does not import pymavlink; the modules that talk MAVLink do.
+"""

@@ -1,0 +1,42 @@
+"""Thin adapter to the simulator package ``sim/`` (plant, scenarios, log, metrics, runner).
+
+The bridge and the plant stub use the simulator's pieces so that a flight and a simulation
+are logged, measured and compared the same way. Everything the bridge needs from ``sim``
+goes through this module, so an API change there is fixed in one place.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+try:
+    from sim.log import LogRecorder, SimLog
+    from sim.metrics import compute_metrics, json_safe
+    from sim.plant import Gust, Plant, PlantConfig
+    from sim.runner import make_controller, run
+    from sim.scenario import Scenario, builtin_scenarios, load_scenario
+except ImportError as exc:  # pragma: no cover - only without the sim package
+    raise ImportError(
+        "the MAVLink bridge needs the rti-nmpc simulator package 'sim' (plant, scenarios, "
+        f"log, metrics); install the project (pip install -e .[mavlink]): {exc}"
+    ) from exc
+
+__all__ = [
+    "Gust",
+    "LogRecorder",
+    "Plant",
+    "PlantConfig",
+    "Scenario",
+    "SimLog",
+    "builtin_scenarios",
+    "compute_metrics",
+    "json_safe",
+    "load_scenario",
+    "make_controller",
+    "offline_run",
+]
+
+
+def offline_run(sc: Scenario, label: str | None = None) -> Any:
+    """The offline simulation of ``sc`` (the reference a flight is compared with)."""
+    return run(sc, label=label)

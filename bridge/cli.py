@@ -1,0 +1,459 @@
+"""Command-line front ends: ``rti-nmpc fly`` and ``rti-nmpc plant``.
+
+``add_fly_parser(subparsers)`` / ``add_plant_parser(subparsers)`` register the sub-commands
+on any argparse sub-parser collection (the main ``rti-nmpc`` CLI dispatches to them) and set
+``func(args) -> int``. ``python -m bridge fly|plant ...`` uses the same parsers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import replace
+from typing import Any
+
+EXIT_CODES = """exit codes:
+  0    flight complete (held, then landed/loitered as asked)
+  1    other error (the message says what to do)
+  2    bad command line or scenario file
+  3    the vehicle left GUIDED/OFFBOARD or disarmed (pilot, GCS or failsafe):
+       the bridge stopped commanding
+  4    no vehicle heartbeat within --heartbeat-timeout, or the link was lost in flight
+  5    the vehicle refused (GUIDED/OFFBOARD, arming, take-off) or never became ready
+  130  interrupted (Ctrl-C): held, then the --on-exit action
+"""
+
+
+def _positive(text: str) -> float:
+    v = float(text)
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number > 0")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    v = float(text)
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number >= 0")
+    return v
+
+
+def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``fly``: fly a scenario's controller against a MAVLink vehicle."""
+    p = subparsers.add_parser(
+        "fly",
+        help="fly a scenario's controller against a MAVLink endpoint "
+        "(autopilot, SITL or the plant stub)",
+        description="Fly the scenario's controller at 10 Hz against a MAVLink vehicle: ArduPilot "
+        "(GUIDED) or PX4 (OFFBOARD), detected from its heartbeat. The scenario is flown relative "
+        "to the vehicle's pose after take-off (--origin start) or in its local frame "
+        "(--origin local).",
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--connect",
+        required=True,
+        metavar="URL",
+        help="pymavlink connection: udpin:127.0.0.1:14550 (listen), udpout:HOST:PORT, "
+        "tcp:HOST:PORT, "
+        "or a serial device such as /dev/ttyACM0",
+    )
+    p.add_argument(
+        "--scenario",
+        default="circle",
+        metavar="SCENARIO",
+        help="built-in scenario name or scenario TOML path (default: circle)",
+    )
+    p.add_argument(
+        "--takeoff-alt",
+        type=_positive,
+        default=None,
+        metavar="M",
+        help="take-off altitude above home, m "
+        "(default: the scenario's start altitude, at least 1 m)",
+    )
+    p.add_argument(
+        "--duration",
+        type=_positive,
+        default=None,
+        metavar="S",
+        help="controlled flight time, vehicle seconds (default: the scenario's)",
+    )
+    p.add_argument(
+        "--json",
+        dest="json_path",
+        default=None,
+        metavar="PATH",
+        help="write the metrics (same object as 'rti-nmpc sim --json') plus flight statistics",
+    )
+    p.add_argument(
+        "--log",
+        dest="log_dir",
+        default=None,
+        metavar="DIR",
+        help="write the per-sample log (.npz, .csv, like the simulator) and the .tlog here",
+    )
+    p.add_argument(
+        "--tlog",
+        dest="tlog_path",
+        default=None,
+        metavar="PATH",
+        help="record all MAVLink traffic to this .tlog "
+        "(default with --log: DIR/<scenario>-flight.tlog)",
+    )
+    p.add_argument(
+        "--frame",
+        choices=("local", "body", "body-offset"),
+        default="local",
+        help="setpoint frame: MAV_FRAME_LOCAL_NED (default), BODY_NED or BODY_OFFSET_NED",
+    )
+    p.add_argument(
+        "--on-exit",
+        choices=("land", "loiter"),
+        default="land",
+        help="after the run (or Ctrl-C) and a zero-velocity hold: LAND or LOITER/Hold "
+        "(default: land)",
+    )
+    p.add_argument(
+        "--hold",
+        dest="hold_s",
+        type=_nonneg,
+        default=1.0,
+        metavar="S",
+        help="zero-velocity hold before the exit action, s (default 1)",
+    )
+    p.add_argument(
+        "--origin",
+        choices=("start", "local"),
+        default="start",
+        help="start: the scenario's initial pose is where the vehicle is when control starts "
+        "(default); local: scenario coordinates are the vehicle's local ENU frame",
+    )
+    p.add_argument(
+        "--controller",
+        choices=("nmpc", "sqp", "lbsc"),
+        default=None,
+        help="override the scenario's controller",
+    )
+    p.add_argument(
+        "--horizon", type=int, default=None, metavar="N", help="override the NMPC horizon"
+    )
+    p.add_argument(
+        "--vehicle",
+        default=None,
+        metavar="NAME|PATH",
+        help="the controller's vehicle model (e.g. arducopter-sitl); its input_scale maps the "
+        "normalized input to m/s and rad/s",
+    )
+    p.add_argument(
+        "--dialect",
+        choices=("ardupilot", "px4"),
+        default=None,
+        help="force the autopilot rules (default: detected from the heartbeat)",
+    )
+    p.add_argument(
+        "--telemetry",
+        choices=("position", "odometry"),
+        default="position",
+        help="state from LOCAL_POSITION_NED + ATTITUDE (default) or ODOMETRY",
+    )
+    p.add_argument(
+        "--telemetry-hz",
+        type=_positive,
+        default=50.0,
+        metavar="HZ",
+        help="requested telemetry rate (default 50)",
+    )
+    p.add_argument(
+        "--stale",
+        dest="stale_s",
+        type=_positive,
+        default=0.25,
+        metavar="S",
+        help="telemetry older than this (vehicle s) -> zero-velocity hold (default 0.25)",
+    )
+    p.add_argument(
+        "--link-lost",
+        dest="link_lost_s",
+        type=_positive,
+        default=5.0,
+        metavar="S",
+        help="no telemetry for this long (vehicle s) -> give up: hold, exit action, exit 4",
+    )
+    p.add_argument(
+        "--heartbeat-timeout",
+        type=_positive,
+        default=10.0,
+        metavar="S",
+        help="wait at most this long (wall s) for the vehicle's heartbeat (default 10)",
+    )
+    p.add_argument(
+        "--ready-timeout",
+        type=_positive,
+        default=90.0,
+        metavar="S",
+        help="wait at most this long (vehicle s) for the EKF / arming (default 90)",
+    )
+    p.add_argument(
+        "--takeoff-timeout",
+        type=_positive,
+        default=40.0,
+        metavar="S",
+        help="wait at most this long (vehicle s) for the take-off altitude (default 40)",
+    )
+    p.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing key file (32 bytes, 64 hex chars or a passphrase); "
+        "signs everything and rejects unsigned messages",
+    )
+    p.add_argument(
+        "--source-system", type=int, default=1, metavar="ID", help="our system id (default 1)"
+    )
+    p.add_argument(
+        "--source-component",
+        type=int,
+        default=191,
+        metavar="ID",
+        help="our component id (default 191, MAV_COMP_ID_ONBOARD_COMPUTER)",
+    )
+    p.add_argument(
+        "--target-system",
+        type=int,
+        default=None,
+        metavar="ID",
+        help="the vehicle's system id (default: the first autopilot heartbeat)",
+    )
+    p.add_argument("--quiet", action="store_true", help="only warnings and errors")
+    p.set_defaults(func=run_fly)
+    return p
+
+
+def run_fly(args: argparse.Namespace) -> int:
+    from rti_nmpc import RtiNmpcError
+
+    from .runner import Flight, FlyOptions
+
+    opts = FlyOptions(
+        connect=args.connect,
+        scenario=args.scenario,
+        takeoff_alt_m=args.takeoff_alt,
+        duration_s=args.duration,
+        json_path=args.json_path,
+        log_dir=args.log_dir,
+        tlog_path=args.tlog_path,
+        frame=args.frame,
+        on_exit=args.on_exit,
+        hold_s=args.hold_s,
+        origin=args.origin,
+        controller=args.controller,
+        horizon=args.horizon,
+        vehicle=args.vehicle,
+        dialect=args.dialect,
+        telemetry=args.telemetry,
+        telemetry_hz=args.telemetry_hz,
+        stale_s=args.stale_s,
+        link_lost_s=args.link_lost_s,
+        heartbeat_timeout_s=args.heartbeat_timeout,
+        ready_timeout_s=args.ready_timeout,
+        takeoff_timeout_s=args.takeoff_timeout,
+        signing_key=args.signing_key,
+        source_system=args.source_system,
+        source_component=args.source_component,
+        target_system=args.target_system,
+        quiet=args.quiet,
+    )
+    try:
+        flight = Flight(opts)
+    except (RtiNmpcError, ValueError) as exc:
+        print(f"rti-nmpc fly: error: {exc}", file=sys.stderr)
+        return 2
+    result = flight.run()
+    if not args.quiet and result.metrics:
+        m = result.metrics
+        lp = result.loop
+        print(
+            f"[fly] rmse_pos = {m.get('rmse_pos_m', float('nan')):.3f} m, "
+            f"converge = {m.get('converge_time_s')}, period jitter p50/p99 = "
+            f"{lp['period_jitter_ms']['p50']}/{lp['period_jitter_ms']['p99']} ms, "
+            f"holds = {lp['hold_samples']}, fallbacks = {m.get('fallback_steps')}",
+            file=sys.stderr,
+        )
+    return result.exit_code
+
+
+def add_plant_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``plant``: the SITL-like plant stub (a test double of an autopilot)."""
+    p = subparsers.add_parser(
+        "plant",
+        help="run the SITL-like plant stub (an autopilot test double) on a MAVLink endpoint",
+        description="A test double of an autopilot: the simulator's plant "
+        "(SPEC section 1 model with "
+        "gain error, gusts, noise) behind MAVLink, behaving like ArduCopter (GUIDED) or PX4 "
+        "(OFFBOARD) for what the bridge uses. Not an autopilot. Runs until Ctrl-C (or --duration).",
+    )
+    p.add_argument(
+        "--listen",
+        required=True,
+        metavar="URL",
+        help="udpin:127.0.0.1:14550 (wait for the client there) or udpout:127.0.0.1:14550 "
+        "(push to a client listening there, like SITL)",
+    )
+    p.add_argument(
+        "--dialect", choices=("ardupilot", "px4"), default="ardupilot", help="autopilot to imitate"
+    )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        metavar="SCENARIO",
+        help="take the plant settings (vehicle, gain error, gusts, noise, delay) "
+        "from this scenario",
+    )
+    p.add_argument(
+        "--vehicle",
+        default=None,
+        metavar="NAME|PATH",
+        help="the plant's nominal vehicle (default m100)",
+    )
+    p.add_argument(
+        "--gain-error",
+        type=_positive,
+        default=None,
+        metavar="E",
+        help="factor on every gain K (1.3 = the paper's 30 %%)",
+    )
+    p.add_argument(
+        "--gust",
+        action="append",
+        default=None,
+        metavar="AXIS:T:D:V",
+        help="wind gust (F1) on AXIS (x|y|z) from T s for D s, peak V m/s; repeatable. Times count "
+        "from the first obeyed velocity setpoint",
+    )
+    p.add_argument(
+        "--noise",
+        type=_nonneg,
+        default=None,
+        metavar="STD",
+        help="measurement noise std (every state)",
+    )
+    p.add_argument(
+        "--delay", type=_nonneg, default=None, metavar="S", help="response delay of the plant, s"
+    )
+    p.add_argument("--seed", type=int, default=None, metavar="K", help="noise seed")
+    p.add_argument(
+        "--speedup",
+        type=_positive,
+        default=1.0,
+        metavar="X",
+        help="simulated s per wall s (default 1)",
+    )
+    p.add_argument(
+        "--physics-dt", type=_positive, default=0.01, metavar="S", help="tick, s (default 0.01)"
+    )
+    p.add_argument(
+        "--ready-after",
+        type=_nonneg,
+        default=2.0,
+        metavar="S",
+        help="simulated time until the position estimate is ready (default 2)",
+    )
+    p.add_argument(
+        "--sysid", type=int, default=1, metavar="ID", help="the stub's system id (default 1)"
+    )
+    p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
+    p.add_argument(
+        "--refuse-offboard", action="store_true", help="fault: PX4 always refuses OFFBOARD"
+    )
+    p.add_argument(
+        "--no-message-interval",
+        action="store_true",
+        help="fault: answer SET_MESSAGE_INTERVAL with UNSUPPORTED (only REQUEST_DATA_STREAM works)",
+    )
+    p.add_argument(
+        "--status-period",
+        type=_nonneg,
+        default=1.0,
+        metavar="S",
+        help="wall seconds between status lines (0: none; default 1)",
+    )
+    p.add_argument(
+        "--duration", type=_positive, default=None, metavar="S", help="stop after S wall seconds"
+    )
+    p.set_defaults(func=run_plant)
+    return p
+
+
+def run_plant(args: argparse.Namespace) -> int:
+    from rti_nmpc import RtiNmpcError, load_vehicle
+
+    from ._simapi import PlantConfig, load_scenario
+    from .mavlink_io import BridgeError, load_signing_key
+    from .stub import PlantStub, StubConfig, gust_from_text
+
+    try:
+        pc = load_scenario(args.scenario).plant if args.scenario else PlantConfig()
+        changes: dict[str, Any] = {}
+        if args.vehicle:
+            changes["vehicle"] = load_vehicle(args.vehicle)
+        if args.gain_error is not None:
+            changes["gain_error"] = args.gain_error
+        if args.gust:
+            changes["gusts"] = tuple(gust_from_text(g) for g in args.gust)
+        if args.noise is not None:
+            changes["noise_std"] = args.noise
+        if args.delay is not None:
+            changes["delay_s"] = args.delay
+        if args.seed is not None:
+            changes["seed"] = args.seed
+        pc = replace(pc, **changes) if changes else pc
+        key = load_signing_key(args.signing_key) if args.signing_key else None
+        cfg = StubConfig(
+            dialect=args.dialect,
+            plant=pc,
+            speedup=args.speedup,
+            physics_dt_s=args.physics_dt,
+            ready_after_s=args.ready_after,
+            system_id=args.sysid,
+            signing_key=key,
+            refuse_offboard=args.refuse_offboard,
+            refuse_message_interval=args.no_message_interval,
+            status_period_s=args.status_period,
+        )
+        stub = PlantStub(args.listen, cfg)
+    except (RtiNmpcError, ValueError, BridgeError, OSError) as exc:
+        print(f"rti-nmpc plant: error: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"[plant] {args.dialect} test double on {args.listen} (sys {args.sysid}), "
+        f"x{args.speedup:g} real time; plant: {pc.vehicle.name}, gain error {pc.gain_error}, "
+        f"{len(pc.gusts)} gust(s). Ctrl-C stops.",
+        file=sys.stderr,
+    )
+    try:
+        stub.run(args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stub.stop()
+        print("\n[plant] stopped", file=sys.stderr)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m bridge", description="rti-nmpc MAVLink bridge and plant stub"
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_fly_parser(sub)
+    add_plant_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    return int(args.func(args))

@@ -1,0 +1,985 @@
+"""Fly a scenario's controller against a MAVLink vehicle (autopilot, SITL or the plant stub).
+
+Sequence (every step bounded; times in *vehicle* seconds are converted with the vehicle
+clock estimate, see :class:`bridge.mavlink_io.VehicleClock`):
+
+1. connect, send our onboard-controller heartbeat, wait for the vehicle heartbeat, detect
+   ArduPilot / PX4 from it;
+2. request LOCAL_POSITION_NED + ATTITUDE (or ODOMETRY) at ``telemetry_hz`` with
+   SET_MESSAGE_INTERVAL (ArduPilot: REQUEST_DATA_STREAM as fallback), wait for them;
+3. wait until the vehicle can fly (ArduPilot: EKF_STATUS_REPORT absolute horizontal position);
+4. ArduPilot: GUIDED, arm, NAV_TAKEOFF to the take-off altitude. PX4: stream zero-velocity
+   setpoints, arm, OFFBOARD, climb with velocity setpoints;
+5. the control loop at the scenario's sample period (0.1 s), on a drift-free schedule
+   ``t_k = T0 + k dt`` of the vehicle's ``time_boot_ms``: feedback right after the telemetry
+   of ``t_k`` arrives, the setpoint sent at once, the preparation for ``t_{k+1}`` after it;
+6. the end (duration reached, Ctrl-C, or :meth:`Flight.request_stop`): hold (zero velocity)
+   for ``hold_s``, then LAND or LOITER/Hold.
+
+Faults: telemetry older than ``stale_s`` -> zero-velocity hold every sample and a warning
+(and the streams are re-requested) until it comes back; a controller exception or
+non-finite command -> saturated LBSC fallback (the controllers already fall back to it on
+solver failure and say so); the vehicle leaving the flight mode or disarming (pilot, GCS,
+failsafe) -> stop commanding at once and exit with :class:`ModeChangedError` (code 3).
+
+The flight is logged like a simulation (``sim.log.SimLog``, states in the scenario frame,
+see :class:`bridge.frames.Anchor`), so ``compute_metrics`` / plots / compare work on it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any, TextIO
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rti_nmpc import LbscController, RtiController, load_vehicle
+
+from . import dialect as dl
+from . import frames
+from . import setpoint as sp
+from ._simapi import (
+    LogRecorder,
+    Scenario,
+    SimLog,
+    compute_metrics,
+    json_safe,
+    load_scenario,
+    make_controller,
+)
+from .mavlink_io import (
+    BridgeError,
+    Link,
+    LinkLostError,
+    ModeChangedError,
+    VehicleRefusedError,
+    load_signing_key,
+)
+
+Array = NDArray[np.float64]
+EXIT_OK = 0
+EXIT_INTERRUPTED = 130
+
+
+@dataclass
+class FlyOptions:
+    """Options of ``rti-nmpc fly`` (see :func:`bridge.cli.add_fly_parser` for their help)."""
+
+    connect: str
+    scenario: str | Scenario = "circle"
+    takeoff_alt_m: float | None = None
+    duration_s: float | None = None
+    json_path: str | None = None
+    log_dir: str | None = None
+    tlog_path: str | None = None
+    frame: str = "local"
+    on_exit: str = "land"
+    origin: str = "start"
+    controller: str | None = None
+    horizon: int | None = None
+    vehicle: str | None = None
+    dialect: str | None = None
+    telemetry: str = "position"
+    telemetry_hz: float = 50.0
+    stale_s: float = 0.25
+    hold_s: float = 1.0
+    heartbeat_timeout_s: float = 10.0
+    stream_timeout_s: float = 5.0
+    ready_timeout_s: float = 90.0
+    takeoff_timeout_s: float = 40.0
+    command_timeout_s: float = 1.0
+    mode_confirm_s: float = 3.0
+    signing_key: str | None = None
+    source_system: int = 1
+    source_component: int = dl.MAV_COMP_ID_ONBOARD_COMPUTER
+    target_system: int | None = None
+    min_alt_m: float = 0.5
+    link_lost_s: float = 5.0
+    quiet: bool = False
+
+
+@dataclass
+class FlightResult:
+    """What a flight produced: exit code and message, the log, metrics and loop statistics."""
+
+    exit_code: int
+    message: str
+    log: SimLog | None = None
+    metrics: dict[str, Any] = field(default_factory=dict)
+    loop: dict[str, Any] = field(default_factory=dict)
+    link: dict[str, Any] = field(default_factory=dict)
+    dialect: str | None = None
+    files: dict[str, str] = field(default_factory=dict)
+    output: str = ""  # filled by bridge.testing (the captured console output)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "exit_code": self.exit_code,
+            "message": self.message,
+            "dialect": self.dialect,
+            "loop": self.loop,
+            "link": self.link,
+            "files": self.files,
+        }
+
+
+def _percentiles_ms(x: list[float] | Array) -> dict[str, float | None]:
+    a = np.asarray(x, dtype=float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return {"p50": None, "p99": None, "max": None}
+    return {
+        "p50": float(np.percentile(a, 50) * 1e3),
+        "p99": float(np.percentile(a, 99) * 1e3),
+        "max": float(np.max(a) * 1e3),
+    }
+
+
+class Flight:
+    """One flight of a scenario against a MAVLink endpoint: ``Flight(opts).run()``."""
+
+    def __init__(self, opts: FlyOptions, out: TextIO | None = None) -> None:
+        self.opts = opts
+        self._t_created = time.monotonic()
+        self.out = out if out is not None else sys.stderr
+        self._stop = threading.Event()
+        self.link: Link | None = None
+        self.dialect: dl.Dialect | None = None
+        self.sc = self._scenario()
+        self.anchor = frames.Anchor.identity()
+        self.frame = sp.FRAME_NAMES[opts.frame]
+        self._armed_by_us = False
+        self._commanding = False
+        self._last_sp_wall = -1e9
+        self._warned: dict[str, float] = {}
+        # per-sample bridge diagnostics
+        self.samples: dict[str, list[Any]] = {
+            k: []
+            for k in (
+                "t",
+                "vehicle_t",
+                "kind",
+                "telemetry_age_s",
+                "latency_s",
+                "send_wall_s",
+                "clock_rate",
+            )
+        }
+
+    # -- helpers --------------------------------------------------------------------------------
+    def say(self, text: str) -> None:
+        if not self.opts.quiet:
+            self.out.write(f"[fly {time.monotonic() - self._t_created:6.2f}s] {text}\n")
+            self.out.flush()
+
+    def notice(self, text: str) -> None:
+        """A message that is printed even with --quiet (recoveries after a warning)."""
+        self.out.write(f"[fly] {text}\n")
+        self.out.flush()
+
+    def warn(self, key: str, text: str, every_s: float = 2.0) -> None:
+        now = time.monotonic()
+        if now - self._warned.get(key, -1e9) >= every_s:
+            self._warned[key] = now
+            self.out.write(f"[fly] WARNING: {text}\n")
+            self.out.flush()
+
+    def request_stop(self) -> None:
+        """Ask the loop to end as if Ctrl-C was pressed (hold, then the exit action)."""
+        self._stop.set()
+
+    @property
+    def stop_requested(self) -> bool:
+        return self._stop.is_set()
+
+    def _scenario(self) -> Scenario:
+        o = self.opts
+        sc = o.scenario if isinstance(o.scenario, Scenario) else load_scenario(o.scenario)
+        sc = sc.with_overrides(controller=o.controller, horizon=o.horizon, duration_s=o.duration_s)
+        if o.vehicle is not None:
+            sc = replace(sc, controller_vehicle=load_vehicle(o.vehicle))
+        return sc
+
+    @property
+    def vclock(self) -> Any:
+        assert self.link is not None
+        return self.link.vclock
+
+    def _wall(self, vehicle_s: float) -> float:
+        """Wall-clock budget for ``vehicle_s`` seconds of vehicle time (at least 0.2 s)."""
+        return max(0.2, self.vclock.wall_duration(vehicle_s) if self.vclock.known else vehicle_s)
+
+    def _period(self, vehicle_s: float) -> float:
+        """Wall seconds of a vehicle-time period (no floor; for pacing setpoints)."""
+        return self.vclock.wall_duration(vehicle_s) if self.vclock.known else vehicle_s
+
+    def _wait(
+        self, pred: Any, vehicle_s: float, what: str, exc: type[BridgeError] = BridgeError
+    ) -> None:
+        assert self.link is not None
+        if not self.link.wait_for(lambda: self._check_stop() or pred(), self._wall(vehicle_s)):
+            texts = "; ".join(list(self.link.state.statustext)[-3:])
+            raise exc(
+                f"timed out after {vehicle_s:g} s (vehicle time) waiting for {what}"
+                + (f"; vehicle said: {texts}" if texts else "")
+            )
+        self._check_stop()
+
+    def _check_stop(self) -> bool:
+        if self._stop.is_set():
+            raise KeyboardInterrupt
+        return False
+
+    # -- state from telemetry -------------------------------------------------------------------
+    def _local_state(self) -> tuple[Array, float, float] | None:
+        """(state in the vehicle's local ENU frame, vehicle time s, wall arrival) or None."""
+        st = self.link.state  # type: ignore[union-attr]
+        if self.opts.telemetry == "odometry":
+            od = st.odometry
+            if od is None:
+                return None
+            m = od.msg
+            x = frames.state_from_odometry(
+                (m.x, m.y, m.z), tuple(m.q), (m.vx, m.vy, m.vz), m.yawspeed
+            )
+            return x, m.time_usec * 1e-6, od.wall_s
+        lp, at = st.local_position, st.attitude
+        if lp is None or at is None:
+            return None
+        tel = frames.NedTelemetry(
+            (lp.msg.x, lp.msg.y, lp.msg.z),
+            (lp.msg.vx, lp.msg.vy, lp.msg.vz),
+            at.msg.yaw,
+            at.msg.yawspeed,
+        )
+        return frames.state_from_ned(tel), lp.msg.time_boot_ms * 1e-3, max(lp.wall_s, at.wall_s)
+
+    def _sample_time(self) -> float | None:
+        """Vehicle time of the newest complete sample (the older of the needed messages)."""
+        st = self.link.state  # type: ignore[union-attr]
+        if self.opts.telemetry == "odometry":
+            return None if st.odometry is None else st.odometry.msg.time_usec * 1e-6
+        if st.local_position is None or st.attitude is None:
+            return None
+        t_pos = st.local_position.msg.time_boot_ms * 1e-3
+        t_att = st.attitude.msg.time_boot_ms * 1e-3
+        # position drives the sample; the attitude may lag by up to one telemetry period
+        return min(t_pos, t_att + 1.0 / self.opts.telemetry_hz)
+
+    # -- sending --------------------------------------------------------------------------------
+    def _boot_ms(self) -> int:
+        return int((time.monotonic() - self._t_boot) * 1000.0)
+
+    def _send_command(self, cmd_flu: Array, psi_local: float) -> None:
+        link = self.link
+        assert link is not None
+        f = sp.velocity_setpoint(
+            cmd_flu,
+            psi_local,
+            frame=self.frame,
+            time_boot_ms=self._boot_ms(),
+            target_system=link.tsys,
+            target_component=link.tcomp,
+        )
+        link.mav.send(sp.encode(link.mav, f))
+        self._last_sp_wall = time.monotonic()
+
+    def _send_hold(self) -> None:
+        self._send_command(np.zeros(4), 0.0)
+
+    def _keepalive(self) -> None:
+        """Idle hook while waiting in PX4 set-up: a zero-velocity setpoint every 0.1 vehicle s."""
+        if self._commanding and time.monotonic() - self._last_sp_wall >= self._period(0.1) * 0.999:
+            self._send_hold()
+
+    # -- set-up phases --------------------------------------------------------------------------
+    def _connect(self) -> None:
+        o = self.opts
+        key = load_signing_key(o.signing_key) if o.signing_key else None
+        tlog = o.tlog_path
+        if tlog is None and o.log_dir:
+            tlog = str(Path(o.log_dir) / f"{self.sc.name}-flight.tlog")
+        self.link = Link(
+            o.connect,
+            source_system=o.source_system,
+            source_component=o.source_component,
+            target_system=o.target_system,
+            signing_key=key,
+            tlog=tlog,
+        )
+        self._t_boot = time.monotonic()
+        self.say(
+            f"connecting to {o.connect} as an onboard controller (sys {o.source_system}, comp "
+            f"{o.source_component}){', MAVLink 2 signing on' if key else ''}"
+        )
+        hb = self.link.wait_heartbeat(o.heartbeat_timeout_s)
+        d = dl.DIALECTS[o.dialect] if o.dialect else dl.detect(int(hb.autopilot))
+        if d is None:
+            raise BridgeError(
+                f"vehicle heartbeat says autopilot {hb.autopilot}, neither ArduPilot (3) "
+                "nor PX4 (12); pass --dialect ardupilot|px4 to choose the rules"
+            )
+        self.dialect = d
+        self.say(
+            f"vehicle sys {self.link.target_system} comp {self.link.target_component}: "
+            f"{d.name}, mode {d.mode_name(int(hb.custom_mode))}, "
+            f"{'armed' if hb.base_mode & dl.MAV_MODE_FLAG_SAFETY_ARMED else 'disarmed'}"
+        )
+
+    def _request_streams(self) -> None:
+        link, d, o = self.link, self.dialect, self.opts
+        assert link is not None and d is not None
+        hz = o.telemetry_hz
+        if o.telemetry == "odometry":
+            wanted = [(dl.MSG_ID_ODOMETRY, hz)]
+            legacy: list[tuple[int, float]] = []
+        else:
+            wanted = [(dl.MSG_ID_LOCAL_POSITION_NED, hz), (dl.MSG_ID_ATTITUDE, hz)]
+            legacy = [(dl.MAV_DATA_STREAM_POSITION, hz), (dl.MAV_DATA_STREAM_EXTRA1, hz)]
+        if d.needs_ekf_report:
+            wanted.append((dl.MSG_ID_EKF_STATUS_REPORT, 2.0))
+            legacy.append((dl.MAV_DATA_STREAM_EXTRA3, 2.0))
+        wanted.append((dl.MSG_ID_SYS_STATUS, 1.0))
+        legacy.append((dl.MAV_DATA_STREAM_EXTENDED_STATUS, 1.0))
+        is_ardu = d.autopilot is dl.Autopilot.ARDUPILOT
+        res = link.request_streams(wanted, legacy if is_ardu else ())
+        bad = {mid: r for mid, r in res.items() if r != dl.MAV_RESULT_ACCEPTED}
+        if bad:
+            names = ", ".join(
+                f"{mid}: {'no answer' if r is None else dl.MAV_RESULT_NAMES.get(r, r)}"
+                for mid, r in bad.items()
+            )
+            self.say(
+                f"SET_MESSAGE_INTERVAL not accepted for {names}"
+                + ("; sent REQUEST_DATA_STREAM instead" if is_ardu else "")
+            )
+        self._last_stream_request = time.monotonic()
+
+    def _wait_telemetry(self) -> None:
+        o = self.opts
+        what = "ODOMETRY" if o.telemetry == "odometry" else "LOCAL_POSITION_NED and ATTITUDE"
+        assert self.link is not None
+        if not self.link.wait_for(
+            lambda: self._check_stop() or self._sample_time() is not None, o.stream_timeout_s
+        ):
+            self.link.request_streams(
+                [],
+                [
+                    (dl.MAV_DATA_STREAM_POSITION, o.telemetry_hz),
+                    (dl.MAV_DATA_STREAM_EXTRA1, o.telemetry_hz),
+                ],
+                use_legacy=True,
+            )
+            if not self.link.wait_for(
+                lambda: self._check_stop() or self._sample_time() is not None, o.stream_timeout_s
+            ):
+                raise BridgeError(
+                    f"no {what} within {2 * o.stream_timeout_s:g} s after requesting it; "
+                    "the vehicle does not stream it (check SRx_ rates / MAV_x_MODE)"
+                )
+        # learn the clock rate before any vehicle-time wait; forget the backlog read in a burst
+        vc = self.vclock
+        self.link.poll(0.0)
+        vc.restart()
+        self.link.wait_for(lambda: self._check_stop() or vc.span_s() > 0.3, 1.5)
+        self.say(f"telemetry flowing; vehicle clock runs x{self.vclock.rate:.2f} real time")
+
+    def _wait_ready(self) -> None:
+        d = self.dialect
+        assert d is not None and self.link is not None
+        if d.needs_ekf_report:
+            self.say(
+                "waiting for the EKF to report an absolute horizontal position (EKF_STATUS_REPORT)"
+            )
+            st = self.link.state
+            self._wait(
+                lambda: st.ekf_flags is not None and dl.ekf_can_fly(st.ekf_flags),
+                self.opts.ready_timeout_s,
+                "EKF_STATUS_REPORT with EKF_POS_HORIZ_ABS set and "
+                "EKF_CONST_POS_MODE clear (GPS lock / EKF origin)",
+                VehicleRefusedError,
+            )
+
+    def _command_retry(
+        self,
+        cmd: dl.Command,
+        what: str,
+        budget_vehicle_s: float,
+        retry_on: tuple[int, ...] = (dl.MAV_RESULT_TEMPORARILY_REJECTED, dl.MAV_RESULT_FAILED),
+    ) -> int:
+        """Send ``cmd``; retry while the answer is in ``retry_on`` (for ``budget_vehicle_s``)."""
+        assert self.link is not None
+        deadline = time.monotonic() + self._wall(budget_vehicle_s)
+        while True:
+            self._check_stop()
+            r = self.link.command(cmd, timeout_s=self.opts.command_timeout_s, what=what)
+            if r == dl.MAV_RESULT_ACCEPTED or r not in retry_on or time.monotonic() >= deadline:
+                return r
+            self.link.wait_for(lambda: self._check_stop(), self._wall(1.0))
+
+    def _refused(self, what: str, result: int, hint: str = "") -> VehicleRefusedError:
+        texts = "; ".join(list(self.link.state.statustext)[-3:]) if self.link else ""
+        return VehicleRefusedError(
+            f"{what} refused by the vehicle ({dl.MAV_RESULT_NAMES.get(result, result)})"
+            + (f": {texts}" if texts else "")
+            + (f". {hint}" if hint else "")
+        )
+
+    def _set_mode(self, mode: int, budget_vehicle_s: float) -> int:
+        assert self.dialect is not None
+        return self._command_retry(
+            self.dialect.set_mode_command(mode),
+            f"set mode {self.dialect.mode_name(mode)}",
+            budget_vehicle_s,
+        )
+
+    def _confirm(self, pred: Any, what: str) -> None:
+        self._wait(pred, self.opts.mode_confirm_s, what)
+
+    def _in_flight_mode(self) -> bool:
+        st, d = self.link.state, self.dialect  # type: ignore[union-attr]
+        return st.custom_mode is not None and d.same_mode(st.custom_mode, d.flight_mode)  # type: ignore[union-attr]
+
+    def _arm(self) -> None:
+        link = self.link
+        assert link is not None
+        r = self._command_retry(dl.arm_command(True), "arm", self.opts.ready_timeout_s)
+        if r != dl.MAV_RESULT_ACCEPTED:
+            raise self._refused(
+                "arming", r, "check the pre-arm messages (GCS) and the arming checks"
+            )
+        self._armed_by_us = True
+        self._confirm(lambda: link.state.armed, "the heartbeat to report the vehicle armed")
+        self.say("armed")
+
+    def _takeoff_alt(self) -> float:
+        o = self.opts
+        z0 = float(self.sc.x0[2])
+        alt = float(o.takeoff_alt_m) if o.takeoff_alt_m is not None else max(1.0, z0)
+        if not (math.isfinite(alt) and alt >= o.min_alt_m):
+            raise BridgeError(f"--takeoff-alt {alt!r}: give an altitude >= {o.min_alt_m} m")
+        return alt
+
+    def _altitude(self) -> float:
+        x = self._local_state()
+        return math.nan if x is None else float(x[0][2])
+
+    def _wait_altitude(self, alt: float, climb: bool) -> None:
+        """Wait for the altitude (PX4: climbing with velocity setpoints)."""
+        assert self.link is not None
+        tol = max(0.1, 0.05 * alt)
+        deadline = time.monotonic() + self._wall(self.opts.takeoff_timeout_s)
+        settled_since: float | None = None
+        while True:
+            self._check_stop()
+            self._watch_mode("take-off")
+            x = self._local_state()
+            if x is not None and abs(float(x[0][2]) - alt) < tol and abs(float(x[0][6])) < 0.1:
+                settled_since = x[1] if settled_since is None else settled_since
+                if x[1] - settled_since >= 0.5:  # settled for 0.5 s of vehicle time
+                    return
+            else:
+                settled_since = None
+            if time.monotonic() >= deadline:
+                raise VehicleRefusedError(
+                    f"take-off did not reach {alt:g} m within "
+                    f"{self.opts.takeoff_timeout_s:g} s (altitude {self._altitude():.2f} m)"
+                )
+            if climb and x is not None:
+                err = alt - float(x[0][2])
+                w = max(-1.0, min(1.0, 1.2 * err))
+                if time.monotonic() - self._last_sp_wall >= self._period(0.1) * 0.999:
+                    self._send_command(np.array([0.0, 0.0, w, 0.0]), float(x[0][3]))
+            self.link.poll(min(0.01, self._period(0.01)))
+
+    def _prepare_vehicle(self) -> None:
+        d, link, o = self.dialect, self.link, self.opts
+        assert d is not None and link is not None
+        alt = self._takeoff_alt()
+        self._check_reference_altitude(alt)
+        st = link.state
+        x = self._local_state()
+        if st.armed and self._in_flight_mode() and x is not None and x[0][2] >= 0.8 * alt:
+            self.say(
+                f"already flying in {d.mode_name(st.custom_mode or 0)} at {x[0][2]:.2f} m: "
+                "skipping arming and take-off"
+            )
+            if d.stream_before_mode:
+                self._commanding = True
+                link.idle_hook = self._keepalive
+            return
+        if d.autopilot is dl.Autopilot.ARDUPILOT:
+            r = self._set_mode(d.flight_mode, o.ready_timeout_s)
+            if r != dl.MAV_RESULT_ACCEPTED:
+                raise self._refused(
+                    "GUIDED", r, "GUIDED needs a position estimate (GPS/EKF origin)"
+                )
+            self._confirm(self._in_flight_mode, "the heartbeat to report GUIDED")
+            self.say("GUIDED")
+            self._arm()
+            r = link.command(
+                dl.takeoff_command(alt), timeout_s=o.command_timeout_s, what="NAV_TAKEOFF"
+            )
+            if r != dl.MAV_RESULT_ACCEPTED:
+                raise self._refused("take-off", r)
+            self.say(f"taking off to {alt:g} m")
+            self._commanding = True
+            self._wait_altitude(alt, climb=False)
+        else:
+            # PX4: the setpoint stream must exist before OFFBOARD (> 2 Hz; PX4 wants ~1 s of it)
+            self._commanding = True
+            link.idle_hook = self._keepalive
+            self.say("streaming zero-velocity setpoints before OFFBOARD")
+            t_start = self.vclock.now()
+            self._wait(
+                lambda: self.vclock.now() - t_start >= 1.2, 5.0, "the setpoint stream warm-up"
+            )
+            self._arm()
+            r = self._set_mode(d.flight_mode, 2.0)
+            if r != dl.MAV_RESULT_ACCEPTED:
+                raise self._refused(
+                    "OFFBOARD",
+                    r,
+                    "PX4 accepts OFFBOARD only while a setpoint stream "
+                    "(> 2 Hz) is arriving and a position estimate is valid",
+                )
+            self._confirm(self._in_flight_mode, "the heartbeat to report OFFBOARD")
+            self.say(f"OFFBOARD; climbing to {alt:g} m with velocity setpoints")
+            link.idle_hook = None  # the climb sends its own setpoints
+            self._wait_altitude(alt, climb=True)
+            link.idle_hook = self._keepalive
+        self.say(f"at {self._altitude():.2f} m")
+
+    def _watch_mode(self, phase: str) -> None:
+        """Raise ModeChangedError if the vehicle left the flight mode or disarmed."""
+        if not self._commanding:
+            return
+        st, d = self.link.state, self.dialect  # type: ignore[union-attr]
+        assert d is not None
+        if st.custom_mode is None or st.heartbeat is None:
+            return
+        hb_age = time.monotonic() - st.heartbeat.wall_s
+        if hb_age > self._wall(self.opts.link_lost_s):
+            raise LinkLostError(
+                f"no vehicle HEARTBEAT for {hb_age:.1f} s (wall) during {phase}: link lost; "
+                "holding, then " + self.opts.on_exit
+            )
+        if not self._in_flight_mode() or not st.armed:
+            self._commanding = False
+            self.link.idle_hook = None  # type: ignore[union-attr]
+            now = d.mode_name(st.custom_mode) + ("" if st.armed else ", disarmed")
+            raise ModeChangedError(
+                f"the vehicle left {d.mode_name(d.flight_mode)} during {phase} (now {now}): "
+                "someone else (pilot, GCS or a failsafe) has control; the bridge "
+                "stopped commanding"
+            )
+
+    # -- control loop ---------------------------------------------------------------------------
+    def _controller_step(
+        self, ctrl: Any, lbsc: LbscController, x: Array, t: float, prepared: bool
+    ) -> Any:
+        try:
+            res = (
+                ctrl.feedback(x, t)
+                if (prepared and isinstance(ctrl, RtiController))
+                else ctrl.step(x, t)
+            )
+            if np.all(np.isfinite(res.u0)) and res.u0.shape == (4,):
+                return res
+            self.warn("nonfinite", "controller returned a non-finite command: LBSC fallback")
+        except Exception as exc:  # controllers should never raise; if one does, fly LBSC
+            self.warn("ctrl-exc", f"controller raised {type(exc).__name__}: {exc}; LBSC fallback")
+        res = lbsc.step(x, t)
+        return SimpleNamespace(
+            u0=res.u0,
+            status=SimpleNamespace(value="lbsc"),
+            fallback=SimpleNamespace(value="bridge_lbsc"),
+            stability=res.stability,
+            timing=res.timing,
+            qp_iterations=0,
+            sqp_iterations=0,
+        )
+
+    def _control_loop(self) -> tuple[LogRecorder, str]:
+        o, sc, link = self.opts, self.sc, self.link
+        assert link is not None
+        dt = sc.dt_s
+        n_steps = sc.n_steps
+        ctrl, lbsc = self._ctrl, self._lbsc
+        ref = sc.reference()
+        scale = sc.controller_vehicle.input_scale
+        tol = 0.5 / o.telemetry_hz
+        t_seen = self._sample_time() or 0.0
+        self._wait(lambda: (self._sample_time() or 0.0) > t_seen, 1.0, "fresh telemetry")
+        first = self._local_state()
+        assert first is not None
+        x_local0, T0, _ = first
+        x0 = np.asarray(sc.x0, dtype=float)
+        self.anchor = (
+            frames.Anchor.from_poses(x0, x_local0)
+            if o.origin == "start"
+            else frames.Anchor.identity()
+        )
+        meta = {
+            "name": f"{sc.name}-flight",
+            "scenario_name": sc.name,
+            "dt_s": dt,
+            "u_max": sc.nmpc.u_max,
+            "alpha1": sc.nmpc.alpha1,
+            "alpha2": sc.nmpc.alpha2,
+            "obstacles": [
+                {"center_m": list(ob.center_m), "radius_m": ob.radius_m} for ob in sc.obstacles
+            ],
+            "scenario": sc.to_mapping(),
+            "controller": sc.controller_mapping(),
+            "source": "mavlink",
+            "connect": o.connect,
+            "dialect": self.dialect.name if self.dialect else None,
+            "frame": o.frame,
+            "origin": o.origin,
+            "anchor": {"offset_m": list(self.anchor.offset_m), "yaw_rad": self.anchor.yaw_rad},
+        }
+        rec = LogRecorder(meta)
+        self._rec_partial = rec
+        link.idle_hook = None  # the loop sends every setpoint itself (no keep-alive in between)
+        ox, oy, oz = self.anchor.offset_m
+        self.say(
+            f"flying {sc.name} ({sc.controller_kind}, N={sc.nmpc.horizon}) "
+            f"for {n_steps * dt:g} s; scenario origin at local ENU ({ox:+.2f}, {oy:+.2f}, "
+            f"{oz:+.2f}) m, rotated {math.degrees(self.anchor.yaw_rad):+.1f} deg"
+        )
+        psi_prev = float(x0[3])
+        psi_ref_hint = float(x0[3])
+        prepared = False
+        last_x_s = x0.copy()
+        k = 0
+        stale = False
+        stale_since: float | None = None
+        while k < n_steps:
+            self._check_stop()
+            t_k = T0 + k * dt
+            got = False
+            while True:
+                self._watch_mode("the flight")
+                ts = self._sample_time()
+                if ts is not None and ts >= t_k - tol:
+                    got = True
+                    break
+                if self.vclock.now() > t_k + o.stale_s:
+                    link.poll(0.0)  # drain what arrived meanwhile before calling it stale
+                    ts = self._sample_time()
+                    got = ts is not None and ts >= t_k - tol
+                    break
+                link.poll(min(0.01, self._period(0.01)))
+                self._check_stop()
+            t_ctrl = k * dt
+            if not got:
+                # stale telemetry: bounded zero-velocity hold, warn, re-request the streams
+                stale = True
+                self._send_hold()
+                age = self.vclock.now() - (self._sample_time() or T0)
+                stale_since = t_k if stale_since is None else stale_since
+                if self.vclock.now() - stale_since > o.link_lost_s:
+                    raise LinkLostError(
+                        f"no telemetry for {age:.1f} s (> --link-lost {o.link_lost_s:g} s): "
+                        "link lost; holding, then " + o.on_exit
+                    )
+                self.warn(
+                    "stale",
+                    f"telemetry is {age:.2f} s old (> {o.stale_s:g} s): holding zero velocity",
+                )
+                if time.monotonic() - self._last_stream_request > self._period(1.0):
+                    self._request_streams_quick()
+                r_k = ref.sample(np.array([t_ctrl]), psi_hint=psi_ref_hint).state[0]
+                hold = SimpleNamespace(
+                    status=SimpleNamespace(value="telemetry_stale"),
+                    fallback=SimpleNamespace(value="hold"),
+                    stability=None,
+                    timing=None,
+                )
+                rec.add(t_ctrl, last_x_s, r_k, np.zeros(4), hold)
+                self._record(t_ctrl, self.vclock.now(), "hold", age, math.nan)
+                k += 1
+                prepared = False
+                continue
+            sample = self._local_state()
+            assert sample is not None
+            x_local, t_meas, wall_in = sample
+            kk = math.floor((t_meas - T0 + tol) / dt)
+            if kk > k:  # late: jump to the newest grid sample (counted as missed)
+                k = kk
+                t_ctrl = k * dt
+                prepared = False
+                if k >= n_steps:
+                    break
+            if stale:
+                self.notice(f"telemetry back at t = {t_ctrl:.1f} s: resuming control")
+                stale = False
+                stale_since = None
+            x_s = self.anchor.to_scenario(x_local)
+            x_s[3] = psi_prev + frames.wrap_pi(float(x_s[3]) - psi_prev)
+            psi_prev = float(x_s[3])
+            res = self._controller_step(ctrl, lbsc, x_s, t_ctrl, prepared)
+            u0 = np.clip(np.asarray(res.u0, dtype=float), -sc.nmpc.u_max, sc.nmpc.u_max)
+            self._send_command(sp.scaled_command(u0, scale), float(x_local[3]))
+            send_wall = self._last_sp_wall
+            last_x_s = x_s
+            r_k = ref.sample(np.array([t_ctrl]), psi_hint=psi_ref_hint).state[0]
+            psi_ref_hint = float(r_k[3])
+            rec.add(t_ctrl, x_s, r_k, u0, res)
+            self._record(t_ctrl, t_meas, "control", self.vclock.now() - t_meas, send_wall - wall_in)
+            k += 1
+            if k < n_steps and isinstance(ctrl, RtiController):
+                ctrl.prepare(k * dt)  # preparation between samples
+                prepared = True
+        return rec, "duration reached"
+
+    def _request_streams_quick(self) -> None:
+        """Re-request the telemetry without waiting for ACKs (while holding)."""
+        link, o = self.link, self.opts
+        assert link is not None and self.dialect is not None
+        mids = (
+            [dl.MSG_ID_ODOMETRY]
+            if o.telemetry == "odometry"
+            else [dl.MSG_ID_LOCAL_POSITION_NED, dl.MSG_ID_ATTITUDE]
+        )
+        for mid in mids:
+            c = dl.message_interval_command(mid, o.telemetry_hz)
+            link.mav.command_long_send(link.tsys, link.tcomp, c.command, 0, *c.params)
+        if self.dialect.autopilot is dl.Autopilot.ARDUPILOT:
+            link.request_data_stream(dl.MAV_DATA_STREAM_POSITION, o.telemetry_hz)
+            link.request_data_stream(dl.MAV_DATA_STREAM_EXTRA1, o.telemetry_hz)
+        self._last_stream_request = time.monotonic()
+
+    def _record(self, t: float, vt: float, kind: str, age: float, latency: float) -> None:
+        s = self.samples
+        s["t"].append(t)
+        s["vehicle_t"].append(vt)
+        s["kind"].append(kind)
+        s["telemetry_age_s"].append(age)
+        s["latency_s"].append(latency)
+        s["send_wall_s"].append(self._last_sp_wall)
+        s["clock_rate"].append(self.vclock.rate)
+
+    def _check_reference_altitude(self, alt: float) -> None:
+        """Refuse (before arming) a scenario whose reference would pass below ``min_alt_m``."""
+        sc = self.sc
+        times = np.arange(0.0, sc.n_steps * sc.dt_s + 1e-9, 0.5)
+        z_ref = sc.reference().sample(times).state[:, 2]
+        offset = alt - float(sc.x0[2]) if self.opts.origin == "start" else 0.0
+        z_min = float(z_ref.min()) + offset
+        if z_min < self.opts.min_alt_m:
+            raise BridgeError(
+                f"the scenario's reference goes down to {z_min:.2f} m above the local origin "
+                f"(< {self.opts.min_alt_m} m); raise --takeoff-alt"
+                + (" or use --origin start" if self.opts.origin != "start" else "")
+            )
+
+    # -- the end --------------------------------------------------------------------------------
+    def _finish(self) -> None:
+        """Hold for ``hold_s`` (vehicle), then the exit action. Never raises; bounded."""
+        link, d, o = self.link, self.dialect, self.opts
+        if link is None or d is None:
+            return
+        alt = self._altitude()
+        if not self._commanding or (math.isfinite(alt) and alt < 0.3 and self._armed_by_us):
+            self._commanding = False
+            link.idle_hook = None
+            self._disarm_if_still_on_ground()
+            return
+        try:
+            self.say(f"holding zero velocity for {o.hold_s:g} s")
+            t_end = self.vclock.now() + o.hold_s
+            deadline = time.monotonic() + self._wall(o.hold_s) + 1.0
+            while self.vclock.now() < t_end and time.monotonic() < deadline:
+                if time.monotonic() - self._last_sp_wall >= self._period(0.1) * 0.999:
+                    self._send_hold()
+                link.poll(min(0.01, self._period(0.01)))
+                if not self._in_flight_mode():
+                    self.say("vehicle left the flight mode during the hold")
+                    return
+            mode = d.exit_mode(o.on_exit)
+            if mode is None:
+                return
+            r = link.command(
+                d.set_mode_command(mode),
+                timeout_s=o.command_timeout_s,
+                what=f"set mode {d.mode_name(mode)}",
+            )
+            if r == dl.MAV_RESULT_ACCEPTED:
+                self.say(f"{o.on_exit}: mode {d.mode_name(mode)}")
+            else:
+                self.warn(
+                    "exit",
+                    f"{d.mode_name(mode)} refused ({dl.MAV_RESULT_NAMES.get(r, r)}); "
+                    "take over with the GCS/RC",
+                    0.0,
+                )
+        except (BridgeError, OSError) as exc:
+            self.warn(
+                "exit", f"could not complete the exit action: {exc}; take over with the GCS/RC", 0.0
+            )
+        finally:
+            self._commanding = False
+            link.idle_hook = None
+
+    def _disarm_if_still_on_ground(self) -> None:
+        """We armed it, it never took off (error or Ctrl-C during set-up): disarm (bounded)."""
+        link = self.link
+        if link is None or not self._armed_by_us or not link.state.armed:
+            return
+        alt = self._altitude()
+        if math.isfinite(alt) and alt < 0.3:
+            try:
+                r = link.command(
+                    dl.arm_command(False),
+                    timeout_s=self.opts.command_timeout_s,
+                    retries=1,
+                    what="disarm",
+                )
+                self.say(
+                    "disarmed (still on the ground)"
+                    if r == dl.MAV_RESULT_ACCEPTED
+                    else f"disarm refused ({dl.MAV_RESULT_NAMES.get(r, r)})"
+                )
+            except BridgeError as exc:
+                self.warn("disarm", f"could not disarm: {exc}", 0.0)
+
+    # -- statistics / output --------------------------------------------------------------------
+    def _loop_stats(self) -> dict[str, Any]:
+        s = self.samples
+        kinds = np.array(s["kind"], dtype=str)
+        ctl = kinds == "control"
+        sends = np.asarray(s["send_wall_s"], dtype=float)[ctl]
+        rates = np.asarray(s["clock_rate"], dtype=float)[ctl]
+        tk = np.asarray(s["t"], dtype=float)[ctl]
+        dt = self.sc.dt_s
+        jit: list[float] = []
+        periods: list[float] = []
+        for i in range(1, sends.size):
+            steps = round((tk[i] - tk[i - 1]) / dt)
+            if steps != 1:
+                continue
+            per = (sends[i] - sends[i - 1]) * rates[i]
+            periods.append(per)
+            jit.append(abs(per - dt))
+        lat = np.asarray(s["latency_s"], dtype=float)[ctl]
+        tv = np.asarray(s["vehicle_t"], dtype=float)[ctl]
+        missed = int(sum(max(0, round((tk[i] - tk[i - 1]) / dt) - 1) for i in range(1, tk.size)))
+        return {
+            "samples": len(kinds),
+            "control_samples": int(ctl.sum()),
+            "hold_samples": int((kinds == "hold").sum()),
+            "missed_samples": missed,
+            "period_ms": _percentiles_ms(periods),
+            "period_jitter_ms": _percentiles_ms(jit),
+            "telemetry_to_setpoint_ms": _percentiles_ms(lat),
+            "vehicle_time_span_s": float(tv[-1] - tv[0]) if tv.size else None,
+            "clock_rate": float(np.median(rates)) if rates.size else None,
+        }
+
+    def _write_outputs(self, result: FlightResult) -> None:
+        o = self.opts
+        if result.log is not None and o.log_dir:
+            d = Path(o.log_dir)
+            d.mkdir(parents=True, exist_ok=True)
+            base = d / f"{self.sc.name}-flight"
+            result.files["npz"] = str(result.log.save(base.with_suffix(".npz")))
+            result.files["csv"] = str(result.log.save_csv(base.with_suffix(".csv")))
+            arrays: dict[str, Any] = {k: np.asarray(v) for k, v in self.samples.items()}
+            np.savez_compressed(d / f"{self.sc.name}-flight-bridge.npz", **arrays)
+            result.files["bridge_npz"] = str(d / f"{self.sc.name}-flight-bridge.npz")
+        if self.link is not None and self.link.tlog is not None:
+            result.files["tlog"] = str(self.link.tlog.path)
+        if o.json_path:
+            doc = {
+                "scenario": self.sc.to_mapping(),
+                "controller": self.sc.controller_mapping(),
+                "metrics": result.metrics,
+                "files": sorted(result.files.values()),
+                "flight": result.summary(),
+            }
+            p = Path(o.json_path)
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.write_text(json.dumps(json_safe(doc), indent=2) + "\n")
+            result.files["json"] = str(p)
+
+    def _build_controller(self) -> None:
+        """Build the controllers before connecting: the first solve sets the QP up (tens to
+        hundreds of ms), which must not happen while the vehicle waits for setpoints."""
+        sc = self.sc
+        self._ctrl = make_controller(sc)
+        x0 = np.asarray(sc.x0, dtype=float)
+        if hasattr(self._ctrl, "reset"):
+            # exercise every code path of the loop once (lazy set-up, JIT loading), then forget
+            self._ctrl.step(x0, 0.0)
+            for k in (1, 2, 3):
+                if isinstance(self._ctrl, RtiController):
+                    self._ctrl.prepare(k * sc.dt_s)
+                    self._ctrl.feedback(x0, k * sc.dt_s)
+                else:
+                    self._ctrl.step(x0, k * sc.dt_s)
+            self._ctrl.reset()
+        self._lbsc = LbscController(sc.controller_vehicle, sc.reference(), sc.nmpc)
+        self._lbsc.step(np.asarray(sc.x0, dtype=float), 0.0)
+        self._lbsc.reset()
+
+    # -- entry point ----------------------------------------------------------------------------
+    def run(self) -> FlightResult:
+        """Fly; never raises for expected failures: they become the exit code and message."""
+        rec: LogRecorder | None = None
+        code, message = EXIT_OK, "flight complete"
+        try:
+            try:
+                self._build_controller()
+                self._connect()
+                self._request_streams()
+                self._wait_telemetry()
+                self._wait_ready()
+                self._prepare_vehicle()
+                rec, reason = self._control_loop()
+                message = f"flight complete ({reason})"
+                self._finish()
+            except KeyboardInterrupt:
+                code, message = EXIT_INTERRUPTED, "interrupted: held, then " + self.opts.on_exit
+                self._finish()
+            except ModeChangedError as exc:
+                code, message = exc.exit_code, str(exc)
+            except BridgeError as exc:
+                code, message = exc.exit_code, str(exc)
+                self._finish()
+        finally:
+            if rec is None:
+                rec = getattr(self, "_rec_partial", None)
+            log = rec.finish() if rec is not None and len(rec) else None
+            result = FlightResult(
+                code, message, log, dialect=self.dialect.name if self.dialect else None
+            )
+            if log is not None:
+                result.metrics = compute_metrics(log)
+            result.loop = self._loop_stats()
+            if self.link is not None:
+                result.link = self.link.stats.as_dict()
+            self._write_outputs(result)
+            if self.link is not None:
+                self.link.close()
+        if code == EXIT_OK:
+            self.say(message)
+        else:
+            self.out.write(
+                f"[fly] ERROR: {message}\n" if code != EXIT_INTERRUPTED else f"[fly] {message}\n"
+            )
+        return result
+
+
+def fly(opts: FlyOptions, out: TextIO | None = None) -> FlightResult:
+    """Run one flight (see :class:`Flight`)."""
+    return Flight(opts, out).run()

@@ -1,0 +1,761 @@
+"""A SITL-like plant stub: the simulator's plant behind a MAVLink interface.
+
+**This is a test double of an autopilot, not an autopilot.** It imitates, for everything
+the bridge uses, how ArduCopter (GUIDED) or PX4 (OFFBOARD) answer a velocity-setpoint client
+(see ``shared/notes/ardupilot.md`` and the dialect notes in :mod:`bridge.dialect`), and flies
+the SPEC section 1 model (``sim.plant.Plant``: gain error, gusts, noise, response delay):
+
+* HEARTBEAT (1 Hz of simulated time) with base mode, custom mode and the armed flag;
+  SYS_STATUS; LOCAL_POSITION_NED and ATTITUDE (and ODOMETRY on request) whose
+  ``time_boot_ms`` is the simulated clock; EKF_STATUS_REPORT (ArduPilot dialect);
+* COMMAND_LONG: arm/disarm, NAV_TAKEOFF, NAV_LAND, DO_SET_MODE, SET_MESSAGE_INTERVAL, each
+  answered with COMMAND_ACK; the SET_MODE message; REQUEST_DATA_STREAM (ArduPilot);
+* SET_POSITION_TARGET_LOCAL_NED velocity (+ yaw-rate) setpoints, honouring ``type_mask`` and
+  the frame (LOCAL_NED, BODY_NED, BODY_OFFSET_NED; ArduPilot stops the vehicle on other frames,
+  PX4 ignores them); setpoints with position or acceleration only are ignored (not modelled).
+
+Dialect rules:
+
+``ardupilot``
+    streams are off until requested (SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM); GUIDED and
+    arming are refused until the simulated EKF is ready (``ready_after_s``; EKF_STATUS_REPORT
+    then shows EKF_POS_HORIZ_ABS and clears EKF_CONST_POS_MODE); velocity setpoints act only in
+    GUIDED, armed, after a completed NAV_TAKEOFF; ``guided_timeout_s`` (GUID_TIMEOUT, 3 s)
+    without a setpoint stops the vehicle.
+``px4``
+    LOCAL_POSITION_NED and ATTITUDE stream by default; OFFBOARD is refused unless setpoints
+    have been streaming for ``offboard_stream_min_s`` without a gap longer than
+    ``offboard_loss_s``; in OFFBOARD a gap longer than ``offboard_loss_s`` triggers the
+    offboard-loss failsafe (switch to AUTO.LOITER, i.e. Hold). Arming in OFFBOARD is allowed.
+
+Simplifications (documented, deliberate): no attitude dynamics (the plant is the
+velocity-level model), the vehicle is level, LOITER/BRAKE/Hold command zero velocity,
+takeoff and landing are a vertical velocity ramp at ``takeoff_speed_m_s`` /
+``land_speed_m_s``, the ground is z = 0.
+
+Time: the stub advances its clock in ``physics_dt_s`` ticks, paced against the wall clock
+at ``speedup`` (1 = real time), drift-free. Like ArduPilot SITL it never waits for the
+client. In-process use: :class:`PlantStub` with :meth:`PlantStub.start` /
+:meth:`PlantStub.stop` (a thread); command line: ``rti-nmpc plant`` (:func:`main_plant`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import select
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Any, TextIO
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import dialect as dl
+from . import frames
+from . import setpoint as sp
+from ._simapi import Gust, Plant, PlantConfig
+from .mavlink_io import incoming_frames, mavutil_v2
+
+Array = NDArray[np.float64]
+
+MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
+_ZERO4 = np.zeros(4)
+_ZERO4.flags.writeable = False
+_STREAM_MSGS = {
+    dl.MAV_DATA_STREAM_EXTENDED_STATUS: (dl.MSG_ID_SYS_STATUS,),
+    dl.MAV_DATA_STREAM_POSITION: (dl.MSG_ID_LOCAL_POSITION_NED,),
+    dl.MAV_DATA_STREAM_EXTRA1: (dl.MSG_ID_ATTITUDE,),
+    dl.MAV_DATA_STREAM_EXTRA3: (dl.MSG_ID_EKF_STATUS_REPORT,),
+}
+_SUPPORTED_STREAMS = (
+    dl.MSG_ID_SYS_STATUS,
+    dl.MSG_ID_ATTITUDE,
+    dl.MSG_ID_LOCAL_POSITION_NED,
+    dl.MSG_ID_EKF_STATUS_REPORT,
+    dl.MSG_ID_ODOMETRY,
+)
+_ARDU_MODES_OK = {
+    dl.COPTER_MODES[m]
+    for m in ("STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "LAND", "BRAKE", "POSHOLD", "RTL")
+}
+
+
+@dataclass(frozen=True)
+class StubConfig:
+    """Settings of the plant stub.
+
+    Attributes:
+        dialect: ``"ardupilot"`` or ``"px4"``.
+        plant: the simulator's plant settings (vehicle, gain error, gusts, noise, delay).
+        x0: initial true state in the controller frame (ENU, z up); default on the ground
+            at the origin, heading north (ENU yaw pi/2).
+        speedup: simulated seconds per wall second.
+        physics_dt_s: integration/telemetry tick, s (simulated).
+        system_id, component_id: the stub's MAVLink ids.
+        ready_after_s: simulated time until the position estimate is usable (EKF ready).
+        guided_timeout_s: ArduPilot GUID_TIMEOUT.
+        offboard_loss_s: PX4 setpoint-loss timeout (COM_OF_LOSS_T-like).
+        offboard_stream_min_s: PX4: a setpoint stream must be this old before OFFBOARD.
+        default_stream_hz: PX4 default rate of LOCAL_POSITION_NED and ATTITUDE.
+        gusts_from_control: gust windows count from the first obeyed setpoint that commands
+            horizontal motion or yaw (take-off climbs and zero-velocity holds do not count), so
+            a scenario's gusts hit the same part of the flight as in simulation; False: from boot.
+        refuse_offboard, refuse_message_interval: fault switches (OFFBOARD always denied;
+            SET_MESSAGE_INTERVAL answered UNSUPPORTED, so only REQUEST_DATA_STREAM works).
+        signing_key: 32-byte MAVLink 2 key: sign everything, reject unsigned input.
+        status_period_s: wall seconds between one-line status prints (0: never).
+    """
+
+    dialect: str = "ardupilot"
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    x0: tuple[float, ...] = (0.0, 0.0, 0.0, math.pi / 2, 0.0, 0.0, 0.0, 0.0)
+    speedup: float = 1.0
+    physics_dt_s: float = 0.01
+    system_id: int = 1
+    component_id: int = dl.MAV_COMP_ID_AUTOPILOT1
+    ready_after_s: float = 2.0
+    guided_timeout_s: float = 3.0
+    offboard_loss_s: float = 0.5
+    offboard_stream_min_s: float = 1.0
+    default_stream_hz: float = 50.0
+    takeoff_speed_m_s: float = 1.0
+    land_speed_m_s: float = 0.7
+    gusts_from_control: bool = True
+    refuse_offboard: bool = False
+    refuse_message_interval: bool = False
+    signing_key: bytes | None = None
+    status_period_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.dialect not in dl.DIALECTS:
+            raise ValueError(f"dialect {self.dialect!r}: use 'ardupilot' or 'px4'")
+        if not (math.isfinite(self.speedup) and 0.01 <= self.speedup <= 1000):
+            raise ValueError(f"speedup {self.speedup!r}: use a number in 0.01..1000")
+        if not (0.0005 <= self.physics_dt_s <= 0.05):
+            raise ValueError(f"physics_dt_s {self.physics_dt_s!r}: use 0.0005..0.05 s")
+
+
+@dataclass(frozen=True)
+class ReceivedSetpoint:
+    """A SET_POSITION_TARGET_LOCAL_NED as the stub saw it (for tests and the status line)."""
+
+    t_s: float
+    src_system: int
+    frame: int
+    type_mask: int
+    vx: float
+    vy: float
+    vz: float
+    yaw_rate: float
+    obeyed: bool
+
+
+class PlantStub:
+    """The autopilot test double (see the module docstring).
+
+    Args:
+        url: where to talk MAVLink: ``udpin:127.0.0.1:PORT`` (wait for the client) or
+            ``udpout:127.0.0.1:PORT`` (push to a client listening there, like SITL's
+            ``udpclient``). Loopback addresses are what the tests use.
+        config: stub settings.
+        out: stream for the one-line status (default stderr).
+    """
+
+    def __init__(
+        self, url: str, config: StubConfig | None = None, out: TextIO | None = None
+    ) -> None:
+        self.config = cfg = config if config is not None else StubConfig()
+        self.dialect = dl.DIALECTS[cfg.dialect]
+        self.is_px4 = self.dialect.autopilot is dl.Autopilot.PX4
+        mavutil = mavutil_v2()
+        self.url = url
+        self.conn = mavutil.mavlink_connection(
+            url, source_system=cfg.system_id, source_component=cfg.component_id
+        )
+        self.mav = self.conn.mav
+        if cfg.signing_key is not None:
+            self.conn.setup_signing(
+                cfg.signing_key, sign_outgoing=True, allow_unsigned_callback=None
+            )
+        self.out = out if out is not None else sys.stderr
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        # simulated vehicle
+        self.t = 0.0
+        self._ticks = 0
+        x0 = np.asarray(cfg.x0, dtype=float)
+        self._plant_cfg = cfg.plant
+        # substeps count per 0.1 s of plant time; each physics tick integrates its share
+        self.plant = Plant(cfg.plant, x0, 0.1, 0.0)
+        self.armed = False
+        self.airborne = False
+        self.mode = dl.PX4_POSCTL if self.is_px4 else dl.COPTER_MODES["STABILIZE"]
+        self.takeoff_target: float | None = None
+        self.cmd_flu = np.zeros(4)  # the velocity demand the "autopilot" passes to the plant
+        self._scale = np.asarray(cfg.plant.vehicle.input_scale, dtype=float)
+        self._applied = np.zeros(4)
+        self.last_setpoint_t = -math.inf
+        self.stream_start_t: float | None = None
+        self.control_start_t: float | None = None
+        self.setpoints: deque[ReceivedSetpoint] = deque(maxlen=200_000)
+        self.statustexts: list[str] = []
+        self.events: list[tuple[float, str]] = []
+        self.telemetry_paused_until = -math.inf
+        # streams: message id -> (interval s, next due time)
+        self.streams: dict[int, list[float]] = {}
+        if self.is_px4:
+            for mid in (dl.MSG_ID_LOCAL_POSITION_NED, dl.MSG_ID_ATTITUDE):
+                self.streams[mid] = [1.0 / cfg.default_stream_hz, 0.0]
+            self.streams[dl.MSG_ID_SYS_STATUS] = [1.0, 0.0]
+        self._next_hb = 0.0
+        self._wall0 = 0.0
+        self._last_status = 0.0
+        self.rx_messages = 0
+        self.rx_rejected = 0
+
+    # -- public helpers (thread-safe) -------------------------------------------------------------
+    @property
+    def local_port(self) -> int | None:
+        sock = getattr(self.conn, "port", None)
+        try:
+            return int(sock.getsockname()[1]) if sock is not None else None
+        except (OSError, AttributeError, TypeError):
+            return None
+
+    @property
+    def ekf_ready(self) -> bool:
+        return self.t >= self.config.ready_after_s
+
+    @property
+    def state(self) -> Array:
+        with self._lock:
+            return self.plant.state
+
+    @property
+    def mode_name(self) -> str:
+        return self.dialect.mode_name(self.mode)
+
+    def set_mode_external(self, mode: str | int) -> None:
+        """Change the mode as a pilot or GCS would (fault injection)."""
+        with self._lock:
+            m = self._mode_from_name(mode) if isinstance(mode, str) else int(mode)
+            self._event(f"mode changed externally to {self.dialect.mode_name(m)}")
+            self._enter_mode(m)
+
+    def pause_telemetry(self, duration_s: float) -> None:
+        """Stop LOCAL_POSITION_NED / ATTITUDE / ODOMETRY for ``duration_s`` simulated seconds."""
+        with self._lock:
+            self.telemetry_paused_until = self.t + float(duration_s)
+            self._event(f"telemetry paused for {duration_s:g} s")
+
+    def _mode_from_name(self, name: str) -> int:
+        n = name.upper()
+        if self.is_px4:
+            table = {
+                "OFFBOARD": dl.PX4_OFFBOARD,
+                "HOLD": dl.PX4_HOLD,
+                "LOITER": dl.PX4_HOLD,
+                "AUTO.LOITER": dl.PX4_HOLD,
+                "LAND": dl.PX4_LAND,
+                "AUTO.LAND": dl.PX4_LAND,
+                "POSCTL": dl.PX4_POSCTL,
+                "POSITION": dl.PX4_POSCTL,
+            }
+            if n not in table:
+                raise ValueError(f"PX4 stub mode {name!r}: use one of {', '.join(table)}")
+            return table[n]
+        if n not in dl.COPTER_MODES:
+            raise ValueError(f"ArduCopter mode {name!r}: use one of {', '.join(dl.COPTER_MODES)}")
+        return dl.COPTER_MODES[n]
+
+    def _event(self, text: str) -> None:
+        self.events.append((self.t, text))
+
+    # -- lifecycle --------------------------------------------------------------------------------
+    def start(self) -> PlantStub:
+        """Run in a background thread (returns self)."""
+        if self._thread is not None:
+            return self
+        self._thread = threading.Thread(target=self._run_safe, name="plant-stub", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop the thread (bounded join) and close the socket."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        with contextlib.suppress(Exception):
+            self.conn.close()
+
+    def __enter__(self) -> PlantStub:
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    def run(self, duration_wall_s: float | None = None) -> None:
+        """Run in the calling thread until :meth:`stop` (or ``duration_wall_s``)."""
+        end = None if duration_wall_s is None else time.monotonic() + duration_wall_s
+        self._loop(end)
+
+    def _run_safe(self) -> None:
+        try:
+            self._loop(None)
+        except BaseException as exc:
+            self.error = exc
+
+    def _loop(self, end_wall: float | None) -> None:
+        cfg = self.config
+        tick_wall = cfg.physics_dt_s / cfg.speedup
+        self._wall0 = time.monotonic()
+        fd = getattr(self.conn, "fd", None)
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if end_wall is not None and now >= end_wall:
+                break
+            due = self._wall0 + self._ticks * tick_wall
+            if now >= due:
+                if now - due > 1.0:  # far behind (machine stalled): re-anchor, do not spin
+                    self._wall0 = now - self._ticks * tick_wall
+                with self._lock:
+                    self._tick()
+                continue
+            timeout = min(due - now, 0.05)
+            if isinstance(fd, int) and fd >= 0:
+                with contextlib.suppress(OSError, ValueError):
+                    select.select([fd], [], [], timeout)
+            else:
+                time.sleep(timeout)
+            self._receive()
+            if cfg.status_period_s > 0 and now - self._last_status >= cfg.status_period_s:
+                self._last_status = now
+                self._print_status()
+
+    # -- receiving --------------------------------------------------------------------------------
+    def _bad(self) -> None:
+        self.rx_rejected += 1
+
+    def _receive(self) -> None:
+        for msg in incoming_frames(self.conn, self._bad):
+            if msg.get_type() == "BAD_DATA":
+                self.rx_rejected += 1
+                continue
+            self.rx_messages += 1
+            with self._lock:
+                self._handle(msg)
+
+    def _handle(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        target = getattr(msg, "target_system", None)
+        if target not in (None, 0, self.config.system_id):
+            return
+        if mtype == "COMMAND_LONG":
+            self._command(msg)
+        elif mtype == "SET_MODE":
+            if msg.base_mode & dl.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                self._try_mode(int(msg.custom_mode))
+        elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
+            self._setpoint(msg)
+        elif mtype == "REQUEST_DATA_STREAM" and not self.is_px4:
+            ids = (
+                _STREAM_MSGS.get(msg.req_stream_id, ())
+                if msg.req_stream_id != 0
+                else tuple(m for v in _STREAM_MSGS.values() for m in v)
+            )
+            for mid in ids:
+                self._set_stream(mid, float(msg.req_message_rate) if msg.start_stop else 0.0)
+
+    def _ack(self, msg: Any, result: int, text: str | None = None) -> None:
+        if text:
+            self._statustext(text)
+        self.mav.command_ack_send(
+            msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+
+    def _statustext(self, text: str, severity: int = 4) -> None:
+        self.statustexts.append(text)
+        with contextlib.suppress(Exception):
+            self.mav.statustext_send(severity, text.encode()[:50])
+
+    def _set_stream(self, mid: int, rate_hz: float) -> None:
+        if rate_hz <= 0:
+            self.streams.pop(mid, None)
+        else:
+            self.streams[mid] = [1.0 / rate_hz, self.t]
+
+    def _command(self, msg: Any) -> None:
+        c = int(msg.command)
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        if c == dl.MAV_CMD_SET_MESSAGE_INTERVAL:
+            mid = int(p[0])
+            if self.config.refuse_message_interval:
+                self._ack(msg, dl.MAV_RESULT_UNSUPPORTED)
+            elif mid not in _SUPPORTED_STREAMS:
+                self._ack(msg, dl.MAV_RESULT_DENIED)
+            else:
+                us = p[1]
+                if us < 0:
+                    self._set_stream(mid, 0.0)
+                elif us > 0:
+                    self._set_stream(mid, 1e6 / us)
+                self._ack(msg, dl.MAV_RESULT_ACCEPTED)
+        elif c == dl.MAV_CMD_COMPONENT_ARM_DISARM:
+            self._arm_command(msg, p[0] >= 0.5)
+        elif c == dl.MAV_CMD_DO_SET_MODE:
+            if not int(p[0]) & dl.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                self._ack(msg, dl.MAV_RESULT_UNSUPPORTED, "only custom modes are supported")
+                return
+            result, text = self._try_mode(self.dialect.custom_mode_from_command(p))
+            self._ack(msg, result, text)
+        elif c == dl.MAV_CMD_NAV_TAKEOFF:
+            self._takeoff(msg, p[6])
+        elif c == dl.MAV_CMD_NAV_LAND:
+            self._enter_mode(self.dialect.land_mode)
+            self._ack(msg, dl.MAV_RESULT_ACCEPTED)
+        else:
+            self._ack(msg, dl.MAV_RESULT_UNSUPPORTED)
+
+    def _arm_command(self, msg: Any, arm: bool) -> None:
+        if not arm:
+            if self.airborne and self.mode != self.dialect.land_mode:
+                self._ack(msg, dl.MAV_RESULT_DENIED, "Disarm denied: flying")
+                return
+            self.armed = False
+            self._event("disarmed")
+            self._ack(msg, dl.MAV_RESULT_ACCEPTED)
+            return
+        if not self.ekf_ready:
+            text = (
+                "Arming denied: no position estimate"
+                if self.is_px4
+                else "PreArm: Need Position Estimate"
+            )
+            self._ack(
+                msg,
+                dl.MAV_RESULT_TEMPORARILY_REJECTED if self.is_px4 else dl.MAV_RESULT_FAILED,
+                text,
+            )
+            return
+        self.armed = True
+        self._event("armed")
+        self._ack(msg, dl.MAV_RESULT_ACCEPTED)
+
+    def _try_mode(self, mode: int) -> tuple[int, str | None]:
+        d = self.dialect
+        if self.is_px4:
+            if d.same_mode(mode, dl.PX4_OFFBOARD):
+                if self.config.refuse_offboard:
+                    self._event("OFFBOARD refused (fault switch)")
+                    return dl.MAV_RESULT_DENIED, "Switching to Offboard is currently not available"
+                if not self._stream_alive(self.config.offboard_stream_min_s):
+                    self._event("OFFBOARD refused: no setpoint stream")
+                    return dl.MAV_RESULT_DENIED, "Offboard: no setpoint stream, mode not available"
+                if not self.ekf_ready:
+                    return dl.MAV_RESULT_DENIED, "Offboard: no position estimate"
+            elif dl.px4_split(mode)[0] not in (
+                dl.PX4_MAIN["POSCTL"],
+                dl.PX4_MAIN["AUTO"],
+                dl.PX4_MAIN["ALTCTL"],
+            ):
+                return dl.MAV_RESULT_UNSUPPORTED, f"mode {d.mode_name(mode)} not simulated"
+        else:
+            if mode not in _ARDU_MODES_OK:
+                return dl.MAV_RESULT_UNSUPPORTED, f"mode {d.mode_name(mode)} not simulated"
+            if mode == d.flight_mode and not self.ekf_ready:
+                return dl.MAV_RESULT_FAILED, "Flight mode change failed: Need Position Estimate"
+        self._enter_mode(mode)
+        return dl.MAV_RESULT_ACCEPTED, None
+
+    def _enter_mode(self, mode: int) -> None:
+        if mode != self.mode:
+            self._event(
+                f"mode {self.dialect.mode_name(self.mode)} -> {self.dialect.mode_name(mode)}"
+            )
+            if mode != dl.PX4_TAKEOFF or not self.is_px4:
+                self.takeoff_target = None  # a mode change aborts a takeoff in progress
+        self.mode = mode
+        if not self._in_flight_mode():
+            self.cmd_flu = np.zeros(4)
+
+    def _in_flight_mode(self) -> bool:
+        return self.dialect.same_mode(self.mode, self.dialect.flight_mode)
+
+    def _takeoff(self, msg: Any, alt: float) -> None:
+        if not self.armed:
+            self._ack(msg, dl.MAV_RESULT_FAILED, "Takeoff: not armed")
+            return
+        if not self.is_px4 and self.mode != self.dialect.flight_mode:
+            self._ack(msg, dl.MAV_RESULT_FAILED, "Takeoff: GUIDED mode required")
+            return
+        if self.airborne:
+            self._ack(msg, dl.MAV_RESULT_FAILED, "Takeoff: already flying")
+            return
+        if not math.isfinite(alt) or alt <= 0:
+            if self.is_px4:
+                alt = 2.5  # MIS_TAKEOFF_ALT default
+            else:
+                self._ack(msg, dl.MAV_RESULT_DENIED, "Takeoff: give the altitude in param7")
+                return
+        if self.is_px4:
+            self._enter_mode(dl.PX4_TAKEOFF)
+        self.takeoff_target = float(alt)
+        self.airborne = True
+        self._event(f"takeoff to {alt:g} m")
+        self._ack(msg, dl.MAV_RESULT_ACCEPTED)
+
+    def _stream_alive(self, min_age_s: float) -> bool:
+        return (
+            self.stream_start_t is not None
+            and self.t - self.last_setpoint_t <= self.config.offboard_loss_s
+            and self.t - self.stream_start_t >= min_age_s
+        )
+
+    def _setpoint(self, msg: Any) -> None:
+        psi = float(self.plant.state[3])
+        accepted = (
+            (sp.MAV_FRAME_LOCAL_NED, sp.MAV_FRAME_BODY_NED)
+            if self.is_px4
+            else (sp.MAV_FRAME_LOCAL_NED, sp.MAV_FRAME_BODY_NED, sp.MAV_FRAME_BODY_OFFSET_NED)
+        )
+        dec = sp.decode_velocity(
+            int(msg.coordinate_frame),
+            int(msg.type_mask),
+            msg.vx,
+            msg.vy,
+            msg.vz,
+            msg.yaw_rate,
+            psi,
+            accepted,
+        )
+        obey = False
+        if dec.cmd_flu is not None or (not dec.frame_ok and not self.is_px4):
+            # the setpoint stream counts as "proof of life" for PX4 only when usable
+            if dec.cmd_flu is not None:
+                if (
+                    self.t - self.last_setpoint_t > self.config.offboard_loss_s
+                    or self.stream_start_t is None
+                ):
+                    self.stream_start_t = self.t
+                self.last_setpoint_t = self.t
+            obey = (
+                self._in_flight_mode()
+                and self.armed
+                and (self.is_px4 or self.takeoff_target is None)
+                and (self.airborne or self.is_px4)
+            )
+            if obey:
+                cmd = (
+                    dec.cmd_flu if dec.cmd_flu is not None else np.zeros(4)
+                )  # ArduPilot: bad frame stops
+                self.cmd_flu = cmd
+                self._apply(cmd)
+                if self.control_start_t is None and abs(cmd[0]) + abs(cmd[1]) + abs(cmd[3]) > 1e-9:
+                    self._begin_control()  # climbs and zero-velocity holds do not count
+        self.setpoints.append(
+            ReceivedSetpoint(
+                self.t,
+                msg.get_srcSystem(),
+                int(msg.coordinate_frame),
+                int(msg.type_mask),
+                msg.vx,
+                msg.vy,
+                msg.vz,
+                msg.yaw_rate,
+                obey,
+            )
+        )
+
+    def _begin_control(self) -> None:
+        """First obeyed setpoint: gusts (if timed from control) start counting now."""
+        self.control_start_t = self.t
+        if self.config.gusts_from_control and self._plant_cfg.gusts:
+            shifted = tuple(
+                replace(g, t_start_s=g.t_start_s + self.t) for g in self._plant_cfg.gusts
+            )
+            x = self.plant.state
+            u = self.plant.applied_input
+            self.plant = Plant(replace(self._plant_cfg, gusts=shifted), x, 0.1, self.t)
+            self.plant.command(u, self.t)
+            self._event("control started (gust clock zero)")
+
+    # -- simulation -------------------------------------------------------------------------------
+    def _apply(self, cmd_flu: Array) -> None:
+        """Pass a body FLU velocity demand to the plant (divided by the vehicle's input scale)."""
+        u = np.asarray(cmd_flu, dtype=float) / self._scale
+        self.plant.command(u, self.t)
+        self._applied = u
+
+    def _autopilot_demand(self) -> Array | None:
+        """The demand of the current mode, or None to keep the setpoint demand."""
+        cfg = self.config
+        if not self.armed:
+            return _ZERO4
+        if self.takeoff_target is not None:
+            x = self.plant.state
+            err = self.takeoff_target - float(x[2])
+            if abs(err) < 0.02 and abs(float(x[6])) < 0.1:
+                self._event(f"takeoff complete at {float(x[2]):.2f} m")
+                self.takeoff_target = None
+                if self.is_px4:
+                    self._enter_mode(dl.PX4_HOLD)
+                return np.zeros(4)
+            w = max(-cfg.takeoff_speed_m_s, min(cfg.takeoff_speed_m_s, 1.5 * err))
+            return np.array([0.0, 0.0, w, 0.0])
+        if self.dialect.same_mode(self.mode, self.dialect.land_mode):
+            return np.array([0.0, 0.0, -cfg.land_speed_m_s, 0.0])
+        if self._in_flight_mode():
+            if self.is_px4:
+                if self.t - self.last_setpoint_t > cfg.offboard_loss_s:
+                    self._statustext("Failsafe: offboard control lost, switching to Hold", 3)
+                    self._enter_mode(dl.PX4_HOLD)
+                    return np.zeros(4)
+                return None
+            if self.t - self.last_setpoint_t > cfg.guided_timeout_s and np.any(self.cmd_flu):
+                self._event("GUIDED velocity timeout: stopping")
+                self.cmd_flu = np.zeros(4)
+                return np.zeros(4)
+            return None
+        return _ZERO4  # LOITER / BRAKE / Hold / anything else: stay
+
+    def _tick(self) -> None:
+        cfg = self.config
+        demand = self._autopilot_demand()
+        if demand is not None and not np.array_equal(demand / self._scale, self._applied):
+            self._apply(demand)
+        t_next = (self._ticks + 1) * cfg.physics_dt_s
+        self.plant.advance(t_next)
+        self._ticks += 1
+        self.t = t_next
+        x = self.plant.state
+        z, w = float(x[2]), float(x[6])
+        if z <= 0.0 and (w <= 0.0 or not self.armed):
+            if self.airborne and (self.takeoff_target is None):
+                self.airborne = False
+                self._event("landed")
+                if self.dialect.same_mode(self.mode, self.dialect.land_mode) and self.armed:
+                    self.armed = False
+                    self._event("disarmed (landed)")
+            if z != 0.0 or np.any(x[4:]):
+                grounded = x.copy()
+                grounded[2] = 0.0
+                grounded[4:] = 0.0
+                u = self.plant.applied_input
+                self.plant = Plant(self.plant.config, grounded, 0.1, self.t)
+                self.plant.command(u, self.t)
+        elif z > 0.05 and self.armed:
+            self.airborne = True
+        self._send_due()
+
+    def _send_due(self) -> None:
+        t = self.t
+        if t + 1e-9 >= self._next_hb:
+            self._next_hb += 1.0
+            self._heartbeat()
+        paused = t < self.telemetry_paused_until
+        for mid, st in sorted(self.streams.items()):  # ATTITUDE (30) before LOCAL_POSITION_NED (32)
+            interval, due = st
+            if t + 1e-9 < due:
+                continue
+            st[1] = due + interval if due + interval > t else t + interval
+            if paused and mid in (
+                dl.MSG_ID_LOCAL_POSITION_NED,
+                dl.MSG_ID_ATTITUDE,
+                dl.MSG_ID_ODOMETRY,
+            ):
+                continue
+            self._send_stream(mid)
+
+    def _heartbeat(self) -> None:
+        base = dl.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | dl.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self._in_flight_mode():
+            base |= dl.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.armed:
+            base |= dl.MAV_MODE_FLAG_SAFETY_ARMED
+        status = dl.MAV_STATE_ACTIVE if self.airborne else dl.MAV_STATE_STANDBY
+        ap = dl.MAV_AUTOPILOT_PX4 if self.is_px4 else dl.MAV_AUTOPILOT_ARDUPILOTMEGA
+        self.mav.heartbeat_send(dl.MAV_TYPE_QUADROTOR, ap, base, int(self.mode), status)
+
+    def _send_stream(self, mid: int) -> None:
+        tbm = round(self.t * 1000.0)
+        x = self.plant.measure()
+        tel = frames.ned_from_state(x)
+        if mid == dl.MSG_ID_ATTITUDE:
+            # sent first in a tick (ordered by id below), so LOCAL_POSITION_NED completes a sample
+            self.mav.attitude_send(tbm, 0.0, 0.0, tel.yaw_ned, 0.0, 0.0, tel.yawspeed_frd)
+        elif mid == dl.MSG_ID_LOCAL_POSITION_NED:
+            self.mav.local_position_ned_send(tbm, *tel.pos_ned, *tel.vel_ned)
+        elif mid == dl.MSG_ID_ODOMETRY:
+            q = frames.quaternion_from_yaw(tel.yaw_ned)
+            u, v, w, r = frames.flu_to_frd(float(x[4]), float(x[5]), float(x[6]), float(x[7]))
+            nan_cov = [math.nan] + [0.0] * 20
+            self.mav.odometry_send(
+                round(self.t * 1e6),
+                1,
+                12,
+                *tel.pos_ned,
+                list(q),
+                u,
+                v,
+                w,
+                0.0,
+                0.0,
+                r,
+                nan_cov,
+                nan_cov,
+            )
+        elif mid == dl.MSG_ID_EKF_STATUS_REPORT:
+            flags = (
+                dl.EKF_ATTITUDE | dl.EKF_VELOCITY_HORIZ | dl.EKF_VELOCITY_VERT | dl.EKF_POS_VERT_ABS
+            )
+            if self.ekf_ready:
+                flags |= (
+                    dl.EKF_POS_HORIZ_REL
+                    | dl.EKF_POS_HORIZ_ABS
+                    | dl.EKF_PRED_POS_HORIZ_REL
+                    | dl.EKF_PRED_POS_HORIZ_ABS
+                )
+            else:
+                flags |= dl.EKF_CONST_POS_MODE
+            self.mav.ekf_status_report_send(flags, 0.01, 0.01, 0.01, 0.01, 0.0)
+        elif mid == dl.MSG_ID_SYS_STATUS:
+            present = 0x3F | MAV_SYS_STATUS_PREARM_CHECK
+            health = present if self.ekf_ready else present & ~MAV_SYS_STATUS_PREARM_CHECK
+            self.mav.sys_status_send(present, present, health, 100, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
+
+    # -- status line ------------------------------------------------------------------------------
+    def status_line(self) -> str:
+        with self._lock:
+            x = self.plant.state
+            n, e, d = frames.enu_to_ned(float(x[0]), float(x[1]), float(x[2]))
+            sp_age = self.t - self.last_setpoint_t
+            sp_txt = f"{sp_age:4.1f}s ago" if math.isfinite(sp_age) else "none"
+            return (
+                f"[plant {self.config.dialect} x{self.config.speedup:g}] t={self.t:7.2f}s "
+                f"{self.mode_name:<10} {'ARMED' if self.armed else 'disarmed'} "
+                f"NED=({n:+6.2f},{e:+6.2f},{d:+6.2f}) setpoint {sp_txt} rx={self.rx_messages} "
+                f"rejected={self.rx_rejected}"
+            )
+
+    def _print_status(self) -> None:
+        line = self.status_line()
+        tty = bool(getattr(self.out, "isatty", lambda: False)())
+        with contextlib.suppress(Exception):
+            self.out.write(("\r" + line + " " * 4) if tty else (line + "\n"))
+            self.out.flush()
+
+
+def gust_from_text(text: str) -> Gust:
+    """``AXIS:T_START:DURATION:VMAX`` (e.g. ``y:5:3:0.2``) -> a gust window."""
+    parts = text.split(":")
+    if len(parts) != 4:
+        raise ValueError(
+            f"--gust {text!r}: use AXIS:T_START_S:DURATION_S:V_MAX_M_S, e.g. y:5:3:0.2"
+        )
+    return Gust(parts[0], float(parts[1]), float(parts[2]), float(parts[3]))
