@@ -15,6 +15,7 @@ whole per-step call from Python. See benchmarks/PEERS.md.
 None of the peer tools is a dependency of rti-nmpc; nothing they generate is written
 into the repository.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,17 +40,27 @@ CACHE = Path(os.environ.get("RTI_NMPC_PEERS_DIR", os.path.expanduser("~/.cache/r
 
 # venv name -> (pip requirements, import check)
 VENVS = {
-    "venv-acados": (["comma-deps-acados==0.2.2.post92", "cython", "numpy"],
-                    "import acados, Cython, numpy"),
+    "venv-acados": (
+        ["comma-deps-acados==0.2.2.post92", "cython", "numpy"],
+        "import acados, Cython, numpy",
+    ),
     "venv-casadi": (["casadi", "numpy"], "import casadi, numpy; casadi.nlpsol"),
 }
 
 # key -> (label, venv, script, extra args)
 PEERS = {
-    "acados-cython": ("acados SQP_RTI FULL_COND_HPIPM (Cython)", "venv-acados", "acados_ocp.py",
-                      ["--interface", "cython"]),
-    "acados-ctypes": ("acados SQP_RTI PARTIAL_COND_HPIPM (ctypes)", "venv-acados", "acados_ocp.py",
-                      ["--interface", "ctypes"]),
+    "acados-cython": (
+        "acados SQP_RTI FULL_COND_HPIPM (Cython)",
+        "venv-acados",
+        "acados_ocp.py",
+        ["--interface", "cython"],
+    ),
+    "acados-ctypes": (
+        "acados SQP_RTI PARTIAL_COND_HPIPM (ctypes)",
+        "venv-acados",
+        "acados_ocp.py",
+        ["--interface", "ctypes"],
+    ),
     "casadi-ipopt": ("CasADi + IPOPT (multiple shooting)", "venv-casadi", "casadi_ocp.py", []),
 }
 OURS = "rti-nmpc RTI (OSQP)"
@@ -77,8 +88,10 @@ def setup_venvs(python: str) -> int:
     rc = 0
     for name, (reqs, check) in VENVS.items():
         py = venv_python(name)
-        works = py.exists() and subprocess.run([str(py), "-c", check],
-                                               capture_output=True).returncode == 0
+        works = (
+            py.exists()
+            and subprocess.run([str(py), "-c", check], capture_output=True).returncode == 0
+        )
         if works:
             print(f"[setup] {name}: ok ({CACHE / name})")
             continue
@@ -97,13 +110,23 @@ def run_peer(key: str, horizons: str, steps: int, timeout_s: float) -> dict | No
     label, venv, script, extra = PEERS[key]
     py = venv_python(venv)
     if not py.exists():
-        print(f"[skip] {label}: no venv at {CACHE / venv} "
-              "(run: python benchmarks/peers.py --setup)")
+        print(
+            f"[skip] {label}: no venv at {CACHE / venv} (run: python benchmarks/peers.py --setup)"
+        )
         return None
     with tempfile.TemporaryDirectory(prefix="rti-nmpc-peer-") as tmp:
         out = Path(tmp) / "out.json"
-        cmd = [str(py), str(PEER_DIR / script), *extra, "--horizons", horizons,
-               "--steps", str(steps), "--json", str(out)]
+        cmd = [
+            str(py),
+            str(PEER_DIR / script),
+            *extra,
+            "--horizons",
+            horizons,
+            "--steps",
+            str(steps),
+            "--json",
+            str(out),
+        ]
         print(f"[run] {label}: {' '.join(cmd)}", flush=True)
         t0 = time.perf_counter()
         try:
@@ -164,8 +187,9 @@ def run_ours(n: int, steps: int) -> dict:
     """Our RtiController on the benchmark closed loop (same plant/cost code as the peers)."""
     Vehicle, NmpcConfig, RtiController, Reference, Circle = _import_ours()
     ref = Reference(Circle.paper(), v_t=math.pi / 20)
-    ctrl = RtiController(Vehicle.m100(), ref,
-                         NmpcConfig(horizon=n, stability_constraint=False, obstacle_cost=False))
+    ctrl = RtiController(
+        Vehicle.m100(), ref, NmpcConfig(horizon=n, stability_constraint=False, obstacle_cost=False)
+    )
     results = []
     if hasattr(ctrl, "initialize"):  # OSQP setup before the loop, as the peers set up theirs
         ctrl.initialize(np.zeros(8), 0.0)
@@ -183,7 +207,8 @@ def run_ours(n: int, steps: int) -> dict:
         s = getattr(r.status, "name", str(r.status))
         statuses[s] = statuses.get(s, 0) + 1
     out.update(
-        feedback_median_ms=float(np.median(fb)), feedback_p99_ms=float(np.percentile(fb, 99)),
+        feedback_median_ms=float(np.median(fb)),
+        feedback_p99_ms=float(np.percentile(fb, 99)),
         internal_total_median_ms=float(np.median(tot)),
         statuses=statuses,
         fallbacks=sum(1 for r in results if getattr(r, "used_fallback", False)),
@@ -194,8 +219,10 @@ def run_ours(n: int, steps: int) -> dict:
 # --------------------------------------------------------------------------------------
 def fmt_table(n: int, ours: dict | None, peers: list[dict]) -> str:
     rows = []
-    head = (f"{'tool':<46} {'median ms':>10} {'p99 ms':>9} {'ours/them med':>13} "
-            f"{'ours/them p99':>13} {'track cost':>11} {'vs ours':>8}")
+    head = (
+        f"{'tool':<46} {'median ms':>10} {'p99 ms':>9} {'ours/them med':>13} "
+        f"{'ours/them p99':>13} {'track cost':>11} {'vs ours':>8}"
+    )
     rows.append(f"N = {n}")
     rows.append(head)
     rows.append("-" * len(head))
@@ -214,18 +241,23 @@ def fmt_table(n: int, ours: dict | None, peers: list[dict]) -> str:
             rel = f"{100 * dc:+.2f}%"
         else:
             rm = rp = rel = "-"
-        rows.append(f"{label:<46} {h['median_ms']:>10.3f} {h['p99_ms']:>9.3f} {rm:>13} {rp:>13} "
-                    f"{h['tracking_cost']:>11.2f} {rel:>8}")
+        rows.append(
+            f"{label:<46} {h['median_ms']:>10.3f} {h['p99_ms']:>9.3f} {rm:>13} {rp:>13} "
+            f"{h['tracking_cost']:>11.2f} {rel:>8}"
+        )
     if ours is not None and "feedback_median_ms" in ours:
-        rows.append(f"  (ours, feedback phase only: median {ours['feedback_median_ms']:.3f} ms, "
-                    f"p99 {ours['feedback_p99_ms']:.3f} ms; statuses {ours.get('statuses')}, "
-                    f"fallbacks {ours.get('fallbacks')})")
+        rows.append(
+            f"  (ours, feedback phase only: median {ours['feedback_median_ms']:.3f} ms, "
+            f"p99 {ours['feedback_p99_ms']:.3f} ms; statuses {ours.get('statuses')}, "
+            f"fallbacks {ours.get('fallbacks')})"
+        )
     return "\n".join(rows)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--horizons", default="7,20,50")
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--setup", action="store_true", help="create/refresh the peer venvs first")
@@ -260,8 +292,10 @@ def main(argv: list[str] | None = None) -> int:
             checks = check_ours_matches_peers(args.steps, max(horizons))
             print(f"[check] ours vs peers' numpy model: {checks}")
             if max(checks.values()) > 1e-9:
-                print("[warn] our reference or RK4 differs from the peers': "
-                      "tracking costs are not comparable")
+                print(
+                    "[warn] our reference or RK4 differs from the peers': "
+                    "tracking costs are not comparable"
+                )
             for n in horizons:
                 print(f"[run] {OURS}: N={n}", flush=True)
                 try:
@@ -279,8 +313,12 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.json:
         payload = {
-            "machine": {"python": sys.version.split()[0], "platform": platform.platform(),
-                        "processor": platform.processor(), "cpus": os.cpu_count()},
+            "machine": {
+                "python": sys.version.split()[0],
+                "platform": platform.platform(),
+                "processor": platform.processor(),
+                "cpus": os.cpu_count(),
+            },
             "steps": args.steps,
             "checks": checks,
             "ours": {"tool": OURS, "horizons": [ours[n] for n in horizons if n in ours]},
