@@ -141,15 +141,15 @@ def project_list(ul: list[float], al: list[float], b: float, u_max: float) -> li
         if ui < -u_max or ui > u_max:
             inside = False
             break
-        if ai > 0.0:
+        if ai > 1e-200:
             if ui <= -u_max:
                 continue
             bp = (ui + u_max) / ai
-        elif ai < 0.0:
+        elif ai < -1e-200:
             if ui >= u_max:
                 continue
             bp = (ui - u_max) / ai
-        else:
+        else:  # (a subnormal coefficient never reaches a bound, as in the general path)
             continue
         slope += ai * ai
         first_bp = min(first_bp, bp)
