@@ -78,11 +78,13 @@ class RtiController(ShootingController):
             return
         if self._fused_ok and k <= 1 and self.qp.fused_ready:
             self._prepare_fused(t, k == 1)
+            self._t_solution = t  # the guess's stage 0 is now at t
             self._prepared_t = t
             self._prep_s = time.perf_counter() - t0
             return
         if k > 0:
             self._shift(k)
+        self._t_solution = t
         self._ref = self._sample_reference(t)
         self._fill(self._ref)
         self.qp.push_all()
@@ -287,12 +289,13 @@ class RtiController(ShootingController):
         if xa.shape != (8,) or not math.isfinite(float(xa.sum())):  # NaN/inf anywhere -> sum
             self._prepared_t = None
             return self._invalid(tt, prep_s, t_start)
-        if self._fused_t is not None and self._fused_t == tt and self._prepared_t == tt:
+        prepared = self._prepared_t is not None and self._same_time(self._prepared_t, tt)
+        if prepared and self._fused_t is not None and self._same_time(self._fused_t, tt):
             self._prepared_t = None
-            return self._feedback_fused(xa, tt, prep_s, t_start)
+            return self._feedback_fused(xa, self._fused_t, prep_s, t_start)
         self._fused_t = None
         xa = self._align_yaw(xa)
-        if self._prepared_t is None or self._prepared_t != tt or self._ref is None:
+        if not prepared or self._ref is None:
             if not self.initialized:
                 self._rollout_guess(
                     xa, self.reference.sample(tt + self._stage_times, psi_hint=float(xa[3]))
@@ -309,8 +312,13 @@ class RtiController(ShootingController):
         iters = out.solution.iterations if out.solution is not None else 0
         return self._finish(xa, tt, self._ref, out, prep_s, t_start, iters, 1)
 
+    def _same_time(self, a: float, b: float) -> bool:
+        """Sample times within a millionth of a period are the same sample (``k*dt + dt`` and
+        ``(k+1)*dt`` differ in the last bits)."""
+        return abs(a - b) <= 1e-6 * self._dt
+
     def step(self, x: Array, t: float) -> StepResult:
         """Prepare (if not yet prepared for ``t``) and feed back the measured state ``x``."""
-        if self._prepared_t != t:
+        if self._prepared_t is None or not self._same_time(self._prepared_t, t):
             self.prepare(t)
         return self.feedback(x, t)
