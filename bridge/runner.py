@@ -633,6 +633,7 @@ class Flight:
             "scenario_name": sc.name,
             "dt_s": dt,
             "u_max": sc.nmpc.u_max,
+            "input_scale": [float(v) for v in scale],
             "alpha1": sc.nmpc.alpha1,
             "alpha2": sc.nmpc.alpha2,
             "obstacles": [

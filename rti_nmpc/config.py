@@ -69,7 +69,7 @@ class OsqpSettings:
     """
 
     eps_abs: float = 1e-5
-    eps_rel: float = 1e-5
+    eps_rel: float = 2.5e-5
     max_iter: int = 400
     time_limit_s: float = 0.02
     rho: float = 0.1

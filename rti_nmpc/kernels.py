@@ -550,7 +550,7 @@ def feedback_kernel(
     corrected right-hand side of the predicted row, and the bound vectors (unscaled and
     scaled) for ``x_0`` and the row. ``policy``: 0 soften, 1 fallback, 2 drop.
 
-    Returns ``(b, V, vdot_lbsc, feasible, softened, fallback)``."""
+    Returns ``(b, V, vdot_lbsc, feasible, softened, fallback, |a|_1)``."""
     two_pi = 2.0 * math.pi
     k = round((psi_guess - x[3]) / two_pi)
     for j in range(8):
@@ -594,7 +594,7 @@ def feedback_kernel(
     hi[row_slack] = slack_hi
     hi_s[row_stab] = min(rhs * e[row_stab], inf)
     hi_s[row_slack] = min(slack_hi * e[row_slack], inf)
-    return b, v, vdl, feasible, softened, fallback
+    return b, v, vdl, feasible, softened, fallback, l1
 
 
 @_jit

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -62,8 +62,7 @@ def status_from_osqp(status_val: int) -> Status:
     return _OSQP_STATUS.get(int(status_val), Status.NUMERICAL_ERROR)
 
 
-@dataclass(frozen=True, slots=True)
-class Timing:
+class Timing(NamedTuple):
     """Wall time of one step, seconds (``total = preparation + feedback``)."""
 
     preparation_s: float
@@ -71,8 +70,7 @@ class Timing:
     total_s: float
 
 
-@dataclass(frozen=True, slots=True)
-class StabilityInfo:
+class StabilityInfo(NamedTuple):
     """State of the Lyapunov stability row (1d) at this step.
 
     Attributes:
@@ -96,9 +94,10 @@ class StabilityInfo:
     vdot_lbsc: float
 
 
-@dataclass(frozen=True, slots=True)
-class StepResult:
+class StepResult(NamedTuple):
     """What one controller step returns; never NaN, never raised on solver failure.
+
+    An immutable record (a named tuple: cheap to build in the feedback phase).
 
     Attributes:
         u0: the command to apply, normalized, (4,), always finite and inside the box.

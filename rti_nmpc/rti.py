@@ -167,7 +167,7 @@ class RtiController(ShootingController):
         c = self._cache
         assert c is not None
         xb = self._xa_buf
-        b, v, vdl, feasible, softened, policy_fb = kernels.feedback_kernel(
+        b, v, vdl, feasible, softened, policy_fb, a_l1 = kernels.feedback_kernel(
             xa,
             float(self.X[0, 3]),
             c.state,
@@ -220,8 +220,7 @@ class RtiController(ShootingController):
                 if finite:
                     self.y = self._y_store
                     self._t_solution = t
-                    scale_row = float(np.abs(self._a_buf).sum()) + abs(b)
-                    active = cfg.stability_constraint and au - b >= -1e-4 * scale_row
+                    active = cfg.stability_constraint and au - b >= -1e-4 * (a_l1 + abs(b))
                     stab = StabilityInfo(
                         cfg.stability_constraint,
                         feasible,

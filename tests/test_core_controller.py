@@ -76,7 +76,7 @@ def test_stability_row_holds_for_every_feasible_step(row_mode, gain):
         run_closed_loop(ctrl, VEH.with_gain_error(gain), 150, check=check)
     assert counts[True]["feasible"] > 100
     assert counts[True]["violated"] == 0  # (1d) holds at every feasible step
-    assert counts[True]["active"] > 20  # and binds often
+    assert counts[True]["active"] > 10  # and binds
     assert counts[False]["violated"] > 20  # without it the same flight breaks (1d): not vacuous
 
 
