@@ -1,144 +1,641 @@
-"""``rti-nmpc identify LOG.npz``: first-order K / tau per axis from a flight (or simulation) log.
+"""``rti-nmpc identify``: fit each axis' gain K, time constant tau and delay (SPEC section 1).
 
-SPEC section 1: each body axis is ``v_dot = (-v + K u) / tau``. Sampled with a zero-order
-hold at the log's period ``dt`` (and an optional pure delay of ``d`` samples) it is
+Two sources, one fit:
 
-    v[k+1] = a v[k] + b u[k-d],   a = exp(-dt/tau),  b = K (1 - a)
+* ``--log FILE``: a MAVLink ``.tlog`` (ours or any GCS's) or our ``.npz`` / ``.csv`` log
+  (:mod:`bridge.identify_log` reads and resamples it);
+* ``--connect URL``: fly a short, bounded excitation first (:mod:`bridge.excite`), record it to
+  a ``.tlog`` and fit that.
 
-which is linear in (a, b): least squares per axis, then ``tau = -dt / ln a`` and
-``K = b / (1 - a)``. The input is the log's normalized command, the output its measured body
-velocity (``measured`` columns u, v, w, r); hold rows and non-finite rows are skipped. An axis
-the flight did not excite (command standard deviation below 1e-3) is reported and keeps the
-nominal value.
+The fit (:mod:`bridge.identify`) is output-error least squares of the first-order model with a
+pure delay per axis. Every requested axis (``--axes``, default all four) must pass the
+excitation and quality checks, or nothing is written (exit 2, one line saying which axis and
+why). Axes not requested keep the ``--vehicle`` values. The vehicle file is the format every
+other command reads (``rti-nmpc fly --vehicle FILE``, a scenario's ``vehicle = "FILE"``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
-from dataclasses import dataclass
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-Array = NDArray[np.float64]
-AXES = ("u", "v", "w", "r")
+from .identify import AXES, UNITS, AxisFit, FitSettings, IdentifyError, UniformData, fit_all
 
+EXIT_OK = 0
+EXIT_REFUSED = 2
 
-@dataclass(frozen=True)
-class AxisFit:
-    axis: str
-    gain: float
-    tau_s: float
-    r2: float
-    samples: int
-    excited: bool
+EPILOG = """exit codes:
+  0    identified; the vehicle file was written (with --out)
+  2    bad command line, unreadable log, or an axis refused (too little excitation, poor fit)
+  1, 3, 4, 5, 130   --connect: the flight's codes, as 'rti-nmpc fly' (3: someone else took
+       control, 4: no heartbeat / link lost, 5: the vehicle refused, 130: Ctrl-C)
+  6    --connect: the excitation was aborted (left the box, stale telemetry): held, then landed
 
-
-def fit_first_order(
-    u: Array, y: Array, dt: float, delay_samples: int = 0
-) -> tuple[float, float, float, int]:
-    """(K, tau, R^2, n) of ``y[k+1] = a y[k] + b u[k-d]`` by least squares (NaN if unusable)."""
-    d = int(delay_samples)
-    n = y.size - 1 - d
-    if n < 5:
-        return math.nan, math.nan, math.nan, 0
-    yk, yk1, uk = y[d:-1], y[d + 1 :], u[: y.size - 1 - d]
-    ok = np.isfinite(yk) & np.isfinite(yk1) & np.isfinite(uk)
-    if ok.sum() < 5:
-        return math.nan, math.nan, math.nan, int(ok.sum())
-    A = np.column_stack([yk[ok], uk[ok]])
-    (a, b), *_ = np.linalg.lstsq(A, yk1[ok], rcond=None)
-    pred = A @ np.array([a, b])
-    ss = float(np.sum((yk1[ok] - np.mean(yk1[ok])) ** 2))
-    r2 = 1.0 - float(np.sum((yk1[ok] - pred) ** 2)) / ss if ss > 0 else math.nan
-    if not 0.0 < a < 1.0:
-        return math.nan, math.nan, r2, int(ok.sum())
-    tau = -dt / math.log(a)
-    return float(b / (1.0 - a)), float(tau), r2, int(ok.sum())
+examples:
+  rti-nmpc identify --log flight.tlog --out my-quad.toml
+  rti-nmpc identify --log flight.tlog --axes u,v --delay 0.3
+  rti-nmpc identify --connect udpin:127.0.0.1:14550 --amplitude 0.5 --box 3 --altitude 4 \\
+      --out my-quad.toml
+  rti-nmpc fly --connect udpin:127.0.0.1:14550 --scenario circle --vehicle my-quad.toml
+"""
 
 
-def identify(log: Any, delay_samples: int = 0) -> list[AxisFit]:
-    """Fit every axis of a :class:`sim.log.SimLog`."""
-    dt = float(log.meta.get("dt_s", 0.1))
-    keep = np.array([str(f) != "hold" for f in log.fallback]) if len(log) else np.zeros(0, bool)
-    fits = []
-    for i, name in enumerate(AXES):
-        u = np.where(keep, log.input[:, i], np.nan)
-        y = log.measured[:, 4 + i]
-        excited = bool(np.nanstd(u) > 1e-3) if np.isfinite(u).any() else False
-        k, tau, r2, n = (
-            fit_first_order(u, y, dt, delay_samples) if excited else (math.nan,) * 3 + (0,)
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number > 0") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number > 0")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number >= 0") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number >= 0")
+    return v
+
+
+def _unit(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number in [0, 1]") from None
+    if not (0.0 <= v <= 1.0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number in [0, 1]")
+    return v
+
+
+def parse_axes(text: str) -> tuple[str, ...]:
+    """``u,v,w,r`` (any subset, any order, commas or none) -> axes in the order u, v, w, r."""
+    raw = [a.strip().lower() for a in text.replace(" ", ",").split(",") if a.strip()]
+    if len(raw) == 1 and len(raw[0]) > 1 and set(raw[0]) <= set(AXES):
+        raw = list(raw[0])
+    bad = [a for a in raw if a not in AXES]
+    if bad or not raw:
+        raise argparse.ArgumentTypeError(
+            f"--axes {text!r}: give some of u, v, w, r separated by commas (e.g. u,v)"
         )
-        fits.append(AxisFit(name, k, tau, r2, n, excited))
-    return fits
+    return tuple(a for a in AXES if a in raw)
+
+
+def parse_four(text: str, what: str) -> tuple[float, float, float, float]:
+    """One positive number (all axes) or four (u, v, w, r)."""
+    try:
+        vals = [float(x) for x in text.replace(" ", ",").split(",") if x.strip()]
+    except ValueError:
+        vals = []
+    if len(vals) == 1:
+        vals = vals * 4
+    if len(vals) != 4 or not all(math.isfinite(v) and v > 0 for v in vals):
+        raise argparse.ArgumentTypeError(
+            f"{what} {text!r}: give one number > 0 or four (u, v, w, r) separated by commas"
+        )
+    return (vals[0], vals[1], vals[2], vals[3])
+
+
+def parse_delay(text: str) -> float | None:
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"--delay {text!r}: give 'auto' or seconds >= 0")
+    return v
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``identify``."""
     p = subparsers.add_parser(
         "identify",
-        help="identify K/tau of a vehicle from a flight log",
-        description="Fit the first-order velocity-command model (SPEC section 1) per axis to a "
-        "log written by 'rti-nmpc fly --log' or 'rti-nmpc sim --out' (.npz).",
+        help="identify K/tau/delay per axis from a flight log or a guided step test",
+        description="Fit the first-order velocity-command model of SPEC section 1 "
+        "(v_dot = (-v + K u(t - delay)) / tau per body axis u, v, w, r) to a flight: a MAVLink "
+        ".tlog (ours or any ground station's) or our .npz/.csv log (--log), or a short bounded "
+        "excitation flown now (--connect). Reports K, tau, delay, R^2, residual RMS and the data "
+        "used per axis; writes a vehicle TOML that every other command reads.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("log", metavar="LOG.npz")
-    p.add_argument(
-        "--delay-samples",
-        type=int,
-        default=0,
-        metavar="D",
-        help="pure input delay in samples (ArduCopter: about 3 at 10 Hz)",
+    p.add_argument("log_positional", nargs="?", metavar="LOG", help="same as --log")
+    src = p.add_argument_group("source (one of)")
+    src.add_argument(
+        "--log",
+        default=None,
+        metavar="FILE",
+        help="a .tlog (MAVLink telemetry log) or our .npz/.csv flight/simulation log",
     )
-    p.add_argument(
-        "--base",
+    src.add_argument(
+        "--connect",
+        default=None,
+        metavar="URL",
+        help="fly the excitation against this MAVLink endpoint (as 'rti-nmpc fly --connect')",
+    )
+    fit = p.add_argument_group("fit")
+    fit.add_argument(
+        "--axes",
+        type=parse_axes,
+        default=AXES,
+        metavar="u,v,w,r",
+        help="axes to identify (default all); the others keep the --vehicle values",
+    )
+    fit.add_argument(
+        "--delay",
+        type=parse_delay,
+        default=None,
+        metavar="auto|S",
+        help="pure delay: 'auto' searches 0..--max-delay per axis (default), or fix it, s",
+    )
+    fit.add_argument(
+        "--max-delay",
+        type=_nonneg,
+        default=1.0,
+        metavar="S",
+        help="longest delay searched, s (default 1)",
+    )
+    fit.add_argument(
+        "--vehicle",
         default="m100",
         metavar="NAME|PATH",
-        help="vehicle whose values are kept for axes the log does not excite",
+        help="base vehicle: its input_scale converts setpoints to the normalized input, and the "
+        "axes not identified keep its K/tau (default m100)",
     )
-    p.add_argument(
-        "--out", default=None, metavar="VEHICLE.toml", help="write the identified vehicle here"
+    fit.add_argument(
+        "--input-scale",
+        type=lambda s: parse_four(s, "--input-scale"),
+        default=None,
+        metavar="S[,S,S,S]",
+        help="physical setpoint per unit of normalized input (m/s, m/s, m/s, rad/s); "
+        "default: the --vehicle's (m100: 1)",
     )
-    p.add_argument("--name", default="identified", help="name of the written vehicle")
+    fit.add_argument(
+        "--dt", type=_positive, default=None, metavar="S", help="grid period, s (default: the "
+        "telemetry period of a .tlog, the sample period of an .npz/.csv)"
+    )
+    fit.add_argument(
+        "--min-command-std",
+        type=_nonneg,
+        default=0.05,
+        metavar="X",
+        help="refuse an axis whose setpoint std is below this, m/s or rad/s (default 0.05)",
+    )
+    fit.add_argument(
+        "--min-response-std",
+        type=_nonneg,
+        default=0.02,
+        metavar="X",
+        help="refuse an axis whose measured std is below this (default 0.02)",
+    )
+    fit.add_argument(
+        "--min-samples",
+        type=int,
+        default=50,
+        metavar="N",
+        help="refuse an axis with fewer usable samples (default 50)",
+    )
+    fit.add_argument(
+        "--min-r2", type=_unit, default=0.5, metavar="X", help="refuse a fit below this R^2"
+    )
+    out = p.add_argument_group("output")
+    out.add_argument("--out", default=None, metavar="VEHICLE.toml", help="write the vehicle here")
+    out.add_argument("--name", default="identified", help="name of the written vehicle")
+    out.add_argument("--json", dest="json_path", default=None, metavar="PATH", help="write the "
+                     "report as JSON (also when an axis is refused)")
+    out.add_argument(
+        "--plot",
+        default=None,
+        metavar="PATH.png",
+        help="plot measured vs fitted response per axis (needs matplotlib)",
+    )
+    lg = p.add_argument_group("--log options")
+    lg.add_argument(
+        "--target-system",
+        type=int,
+        default=None,
+        metavar="ID",
+        help="the vehicle's system id (a .tlog with several vehicles; --connect: as fly)",
+    )
+    lg.add_argument(
+        "--telemetry",
+        choices=("auto", "position", "odometry"),
+        default="auto",
+        help="measured velocities from LOCAL_POSITION_NED + ATTITUDE or ODOMETRY "
+        "(default auto; --connect: position unless odometry)",
+    )
+    lg.add_argument(
+        "--setpoints",
+        choices=("auto", "sent", "reported"),
+        default="auto",
+        help="commands from SET_POSITION_TARGET_LOCAL_NED sent to the vehicle or its "
+        "POSITION_TARGET_LOCAL_NED reports (default auto: sent if any)",
+    )
+    lg.add_argument(
+        "--start",
+        type=_nonneg,
+        default=None,
+        metavar="S",
+        help="use the log from S seconds after its first measurement",
+    )
+    lg.add_argument("--end", type=_positive, default=None, metavar="S", help="... up to S seconds")
+    ex = p.add_argument_group("--connect options (the excitation flight)")
+    ex.add_argument(
+        "--amplitude",
+        type=lambda s: parse_four(s, "--amplitude"),
+        default=(0.5, 0.5, 0.5, 0.5),
+        metavar="A[,A,A,A]",
+        help="step size, physical: m/s for u, v, w and rad/s for r (default 0.5)",
+    )
+    ex.add_argument(
+        "--box",
+        type=_positive,
+        default=3.0,
+        metavar="M",
+        help="abort (hold, land) if the vehicle gets farther than M metres from where the "
+        "excitation started on any axis (default 3)",
+    )
+    ex.add_argument(
+        "--altitude",
+        type=_positive,
+        default=4.0,
+        metavar="M",
+        help="take-off / hover altitude above home, m (default 4; altitude - box must stay "
+        "above 0.5 m)",
+    )
+    ex.add_argument(
+        "--step", type=_positive, default=3.0, metavar="S", help="step duration, s (default 3)"
+    )
+    ex.add_argument(
+        "--hold",
+        dest="hold_s",
+        type=_positive,
+        default=2.0,
+        metavar="S",
+        help="zero setpoint after each step, s (default 2)",
+    )
+    ex.add_argument(
+        "--tlog",
+        default=None,
+        metavar="PATH",
+        help="keep the flight's .tlog here (default: a temporary file, kept only on failure)",
+    )
+    ex.add_argument(
+        "--log-dir",
+        default=None,
+        metavar="DIR",
+        help="also write the flight's per-sample log (.npz/.csv) and .tlog here",
+    )
+    ex.add_argument("--frame", choices=("local", "body", "body-offset"), default="local")
+    ex.add_argument("--dialect", choices=("ardupilot", "px4"), default=None)
+    ex.add_argument("--on-exit", choices=("land", "loiter"), default="land")
+    ex.add_argument("--telemetry-hz", type=_positive, default=50.0, metavar="HZ")
+    ex.add_argument("--stale", dest="stale_s", type=_positive, default=0.25, metavar="S")
+    ex.add_argument("--link-lost", dest="link_lost_s", type=_positive, default=5.0, metavar="S")
+    ex.add_argument("--heartbeat-timeout", type=_positive, default=10.0, metavar="S")
+    ex.add_argument("--ready-timeout", type=_positive, default=90.0, metavar="S")
+    ex.add_argument("--takeoff-timeout", type=_positive, default=40.0, metavar="S")
+    ex.add_argument("--signing-key", default=None, metavar="FILE")
+    ex.add_argument("--source-system", type=int, default=1, metavar="ID")
+    ex.add_argument("--source-component", type=int, default=191, metavar="ID")
+    ex.add_argument("--quiet", action="store_true", help="only warnings and errors from the flight")
     p.set_defaults(func=run)
     return p
 
 
+# -- report ------------------------------------------------------------------------------------
+def _fmt(x: float, spec: str = ".4g") -> str:
+    return format(x, spec) if math.isfinite(x) else "nan"
+
+
+def format_fit(f: AxisFit) -> str:
+    """One line per axis."""
+    if not f.ok and not math.isfinite(f.gain):
+        return f"  {f.axis}: REFUSED: {f.reason}"
+    sd = lambda v: f" +/- {_fmt(v, '.2g')}" if math.isfinite(v) else ""  # noqa: E731
+    head = "REFUSED: " + f.reason + "; fit was " if not f.ok else ""
+    line = (
+        f"  {f.axis}: {head}K = {_fmt(f.gain)}{sd(f.gain_sd)}, tau = {_fmt(f.tau_s)}"
+        f"{sd(f.tau_sd)} s, delay = {_fmt(f.delay_s, '.3f')} s, R^2 = {_fmt(f.r2, '.4f')}, "
+        f"rms = {_fmt(f.rms, '.3g')} {f.unit}; {f.samples} samples over {f.span_s:.1f} s "
+        f"({f.segments} stretch{'es' if f.segments != 1 else ''}, t = "
+        f"{_fmt(f.t_first_s, '.1f')}..{_fmt(f.t_last_s, '.1f')} s)"
+    )
+    for n in f.notes:
+        line += f"\n     note: {n}"
+    return line
+
+
+def report_header(data: UniformData) -> str:
+    i = data.info
+    bits = [f"{data.source}"]
+    if i.get("kind") == "tlog":
+        bits.append(
+            f"vehicle sys {i.get('vehicle_system')} ({i.get('autopilot') or 'unknown autopilot'}), "
+            f"{i.get('telemetry')} every {1e3 * float(i.get('telemetry_period_s') or 0):.0f} ms, "
+            f"{i.get('setpoints_used')} setpoints "
+            f"({', '.join(f'{k} x{v}' for k, v in (i.get('setpoint_frames') or {}).items())}), "
+            f"vehicle clock x{float(i.get('clock_rate') or 1):.3g}"
+        )
+    else:
+        bits.append(f"{i.get('samples')} samples every {i.get('sample_period_s')} s")
+    bits.append(
+        f"grid {data.dt * 1e3:.4g} ms x {data.t.size}, commanded for "
+        f"{float(i.get('commanded_span_s', 0.0)):.1f} s"
+    )
+    return "; ".join(bits)
+
+
+def _plot(path: str, data: UniformData, fits: list[AxisFit]) -> str | None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return "matplotlib is not installed: no plot (pip install 'rti-nmpc[plot]')"
+    fig, axs = plt.subplots(len(fits), 1, figsize=(10, 2.4 * len(fits)), sharex=True, squeeze=False)
+    t = data.t - data.t[0]
+    for ax, f in zip(axs[:, 0], fits, strict=True):
+        i = AXES.index(f.axis)
+        ax.plot(t, data.measured[:, i], ".", ms=2, color="0.5", label="measured")
+        ax.step(t, data.command[:, i], where="post", lw=0.8, color="tab:orange", label="setpoint")
+        if f.simulated is not None:
+            ax.plot(t, f.simulated, lw=1.2, color="tab:blue", label="first-order fit")
+        title = (
+            f"{f.axis}: K = {_fmt(f.gain)}, tau = {_fmt(f.tau_s)} s, delay = "
+            f"{_fmt(f.delay_s, '.3f')} s, R^2 = {_fmt(f.r2, '.3f')}"
+            if math.isfinite(f.gain)
+            else f"{f.axis}: {f.reason}"
+        )
+        ax.set_title(title, fontsize=9)
+        ax.set_ylabel(UNITS[i])
+        ax.grid(alpha=0.3)
+    axs[0, 0].legend(fontsize=8, loc="upper right")
+    axs[-1, 0].set_xlabel("t [s] from the start of the grid")
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return None
+
+
+def build_vehicle(
+    fits: list[AxisFit], base: Any, input_scale: tuple[float, ...], name: str, source: str
+) -> Any:
+    """The identified vehicle: fitted axes from ``fits``, the others from ``base``."""
+    from rti_nmpc import Vehicle
+
+    gain, tau = list(base.gain), list(base.tau_s)
+    for f in fits:
+        i = AXES.index(f.axis)
+        gain[i], tau[i] = float(f.gain), float(f.tau_s)
+    delays = [f.delay_s for f in fits if math.isfinite(f.delay_s)]
+    delay = round(float(np.median(delays)), 3) if delays else base.delay_s
+    kept = [a for a in AXES if a not in {f.axis for f in fits}]
+    desc = (
+        f"identified from {source}: "
+        + ", ".join(
+            f"{f.axis} K {f.gain:.4g} tau {f.tau_s:.4g} s delay {f.delay_s:.3f} s R2 {f.r2:.4f}"
+            for f in fits
+        )
+        + (f"; {', '.join(kept)} kept from {base.name}" if kept else "")
+        + "; delay_s is the median over the axes"
+    )
+    return Vehicle(
+        name,
+        (gain[0], gain[1], gain[2], gain[3]),
+        (tau[0], tau[1], tau[2], tau[3]),
+        (input_scale[0], input_scale[1], input_scale[2], input_scale[3]),
+        delay,
+        desc,
+    )
+
+
+def _error(msg: object) -> int:
+    print(f"rti-nmpc identify: error: {' '.join(str(msg).split())}", file=sys.stderr)
+    return EXIT_REFUSED
+
+
+# -- the live path -------------------------------------------------------------------------------
+def _fly_excitation(args: argparse.Namespace, base: Any) -> tuple[int, str | None, Any, bool]:
+    """Fly the excitation; (exit code, tlog path, (t_start, t_end) window, tlog is temporary)."""
+    from .excite import ExcitationFlight, plan_excitation
+    from .runner import FlyOptions
+
+    speed = tuple(float(k) / float(s) for k, s in zip(base.gain, base.input_scale, strict=True))
+    plan, notes = plan_excitation(
+        args.axes,
+        args.amplitude,
+        step_s=args.step,
+        hold_s=args.hold_s,
+        box_m=args.box,
+        speed_per_setpoint=speed,  # type: ignore[arg-type]
+    )
+    if args.altitude - args.box < 0.5:
+        raise ValueError(
+            f"--altitude {args.altitude:g} - --box {args.box:g} is below 0.5 m: the box must stay "
+            "above the ground; raise --altitude or shrink --box"
+        )
+    temp = args.tlog is None and args.log_dir is None
+    tlog = args.tlog
+    if temp:
+        tlog = str(Path(tempfile.mkdtemp(prefix="rti-nmpc-identify-")) / "identify-flight.tlog")
+    opts = FlyOptions(
+        connect=args.connect,
+        takeoff_alt_m=args.altitude,
+        log_dir=args.log_dir,
+        tlog_path=tlog,
+        frame=args.frame,
+        on_exit=args.on_exit,
+        dialect=args.dialect,
+        telemetry="odometry" if args.telemetry == "odometry" else "position",
+        telemetry_hz=args.telemetry_hz,
+        stale_s=args.stale_s,
+        link_lost_s=args.link_lost_s,
+        heartbeat_timeout_s=args.heartbeat_timeout,
+        ready_timeout_s=args.ready_timeout,
+        takeoff_timeout_s=args.takeoff_timeout,
+        signing_key=args.signing_key,
+        source_system=args.source_system,
+        source_component=args.source_component,
+        target_system=args.target_system,
+        quiet=args.quiet,
+    )
+    flight = ExcitationFlight(opts, plan, base)
+    for n in notes:
+        flight.say(n)
+    result = flight.run()
+    path = result.files.get("tlog")
+    if result.exit_code != 0 or flight.t0_vehicle_s is None:
+        if path:
+            print(
+                f"[identify] the flight's .tlog is kept at {path} (fit what it holds with "
+                "'rti-nmpc identify --log' and --axes)",
+                file=sys.stderr,
+            )
+        return result.exit_code or 1, path, None, False
+    t0 = float(flight.t0_vehicle_s)
+    return 0, path, (t0 - 0.5, t0 + plan.duration_s + 1.0), temp
+
+
+# -- entry point -------------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
     from rti_nmpc import RtiNmpcError, Vehicle, load_vehicle
 
-    from ._simapi import SimLog
+    from .identify_log import load_uniform, read_any, resample
 
+    log_path = args.log or args.log_positional
+    if args.log and args.log_positional:
+        return _error("give the log once (--log FILE or a positional LOG, not both)")
+    if (log_path is None) == (args.connect is None):
+        return _error("give exactly one source: --log FILE or --connect URL")
     try:
-        log = SimLog.load(args.log)
-        base = load_vehicle(args.base)
-    except (OSError, ValueError, KeyError, RtiNmpcError) as exc:
-        print(f"rti-nmpc identify: error: {exc}", file=sys.stderr)
-        return 2
-    fits = identify(log, args.delay_samples)
-    gain, tau = list(base.gain), list(base.tau_s)
-    for i, f in enumerate(fits):
-        if f.excited and math.isfinite(f.gain) and math.isfinite(f.tau_s) and f.gain > 0:
-            gain[i], tau[i] = f.gain, f.tau_s
-            print(
-                f"{f.axis}: K = {f.gain:.4f}, tau = {f.tau_s:.4f} s "
-                f"(R^2 {f.r2:.4f}, {f.samples} samples)"
-            )
+        base = load_vehicle(args.vehicle)
+    except (OSError, RtiNmpcError) as exc:
+        return _error(f"--vehicle {args.vehicle}: {exc}")
+    scale = args.input_scale or base.input_scale
+    try:
+        settings = FitSettings(
+            delay_s=args.delay,
+            max_delay_s=args.max_delay,
+            min_command_std=args.min_command_std,
+            min_response_std=args.min_response_std,
+            min_r2=args.min_r2,
+            min_samples=max(5, args.min_samples),
+        )
+    except ValueError as exc:
+        return _error(exc)
+    tmp_tlog = None
+    try:
+        if args.connect is not None:
+            code, tlog, window, temp = _fly_excitation(args, base)
+            if code != 0:
+                return int(code)
+            if tlog is None:
+                return _error("the flight wrote no .tlog to fit")
+            tmp_tlog = tlog if temp else None
+            rec = read_any(tlog, telemetry=args.telemetry)
+            data = resample(rec, dt=args.dt, window=window)
+            source = f"excitation flight ({Path(tlog).name})"
         else:
-            why = "not excited" if not f.excited else "no stable first-order fit"
-            print(f"{f.axis}: {why}; keeping {base.name}'s K = {gain[i]:g}, tau = {tau[i]:g} s")
-    veh = Vehicle(
-        args.name,
-        (gain[0], gain[1], gain[2], gain[3]),
-        (tau[0], tau[1], tau[2], tau[3]),
-        base.input_scale,
-        args.delay_samples * float(log.meta.get("dt_s", 0.1)),
-        f"identified from {Path(args.log).name}",
+            window = None
+            if args.start is not None or args.end is not None:
+                if args.start is not None and args.end is not None and args.end <= args.start:
+                    return _error("--end must be after --start")
+                window = (args.start, args.end)
+            data = load_uniform(
+                log_path,
+                dt=args.dt,
+                window=window,
+                target_system=args.target_system,
+                telemetry=args.telemetry,
+                setpoints=args.setpoints,
+            )
+            source = Path(log_path).name
+    except (IdentifyError, ValueError, OSError, RtiNmpcError) as exc:
+        return _error(exc)
+
+    fits = fit_all(data, args.axes, input_scale=scale, settings=settings)
+    print(f"[identify] {report_header(data)}")
+    for n in data.notes:
+        print(f"[identify] note: {n}")
+    scale_txt = ", ".join(f"{s:g}" for s in scale)
+    print(
+        f"[identify] first-order fit per axis (normalized input = setpoint / input_scale "
+        f"[{scale_txt}]; K in (m/s or rad/s) per unit):"
     )
+    for f in fits:
+        print(format_fit(f))
+    failed = [f for f in fits if not f.ok]
+    veh = None
+    if not failed:
+        try:
+            veh = build_vehicle(fits, base, scale, args.name, source)
+        except RtiNmpcError as exc:
+            return _error(f"the identified values do not make a vehicle: {exc}")
+    doc = {
+        "source": data.source,
+        "info": data.info,
+        "notes": list(data.notes),
+        "input_scale": list(scale),
+        "axes": [f.as_dict() for f in fits],
+        "ok": not failed,
+        "vehicle": None
+        if veh is None
+        else {
+            "name": veh.name,
+            "gain": list(veh.gain),
+            "tau_s": list(veh.tau_s),
+            "input_scale": list(veh.input_scale),
+            "delay_s": veh.delay_s,
+        },
+    }
+    if args.json_path:
+        jp = Path(args.json_path)
+        jp.parent.mkdir(parents=True, exist_ok=True)
+        from ._simapi import json_safe
+
+        jp.write_text(json.dumps(json_safe(doc), indent=2, default=_json_default) + "\n")
+    if args.plot:
+        warn = _plot(args.plot, data, fits)
+        if warn:
+            print(f"[identify] WARNING: {warn}", file=sys.stderr)
+    if failed:
+        f = failed[0]
+        more = f" (and {len(failed) - 1} more axis/axes)" if len(failed) > 1 else ""
+        ok_axes = ",".join(x.axis for x in fits if x.ok)
+        hint = f" or identify only {ok_axes} with --axes {ok_axes}" if ok_axes else ""
+        if tmp_tlog:
+            hint += f"; the flight's .tlog is kept at {tmp_tlog}"
+        return _error(
+            f"axis {f.axis} refused{more}: {f.reason}; nothing written (fix the data{hint})"
+        )
+    assert veh is not None
+    text = veh.to_toml()
     if args.out:
-        Path(args.out).write_text(veh.to_toml())
-        print(f"wrote {args.out}")
-    return 0
+        out = Path(args.out)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(text)
+            back = Vehicle.from_toml(out)
+        except (OSError, RtiNmpcError) as exc:
+            return _error(f"cannot write {out}: {exc}")
+        if back != veh:  # pragma: no cover - to_toml/from_toml are exact
+            return _error(f"{out} does not read back as the identified vehicle")
+        print(f"[identify] wrote {out}; fly it with: rti-nmpc fly --connect URL --vehicle {out}")
+    else:
+        print("[identify] vehicle (write it with --out FILE):")
+        print(text, end="")
+    if tmp_tlog:
+        _remove_temp(tmp_tlog)
+    return EXIT_OK
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.floating, np.integer)):
+        v = o.item()
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _remove_temp(path: str) -> None:
+    p = Path(path)
+    try:
+        p.unlink(missing_ok=True)
+        p.parent.rmdir()
+    except OSError:
+        pass
