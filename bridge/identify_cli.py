@@ -182,8 +182,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "default: the --vehicle's (m100: 1)",
     )
     fit.add_argument(
-        "--dt", type=_positive, default=None, metavar="S", help="grid period, s (default: the "
-        "telemetry period of a .tlog, the sample period of an .npz/.csv)"
+        "--dt",
+        type=_positive,
+        default=None,
+        metavar="S",
+        help="grid period, s (default: the "
+        "telemetry period of a .tlog, the sample period of an .npz/.csv)",
     )
     fit.add_argument(
         "--min-command-std",
@@ -212,8 +216,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     out = p.add_argument_group("output")
     out.add_argument("--out", default=None, metavar="VEHICLE.toml", help="write the vehicle here")
     out.add_argument("--name", default="identified", help="name of the written vehicle")
-    out.add_argument("--json", dest="json_path", default=None, metavar="PATH", help="write the "
-                     "report as JSON (also when an axis is refused)")
+    out.add_argument(
+        "--json",
+        dest="json_path",
+        default=None,
+        metavar="PATH",
+        help="write the report as JSON (also when an axis is refused)",
+    )
     out.add_argument(
         "--plot",
         default=None,

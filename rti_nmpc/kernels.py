@@ -211,7 +211,6 @@ def warm_up() -> None:
     linearize_into(x, u, d, d, d, v4, lin, pos, rows, rows, ax, lo, hi, 8, np.zeros((n, 8)))
     row_kernel(np.zeros(8), v4, v4, v4, f4, f4, 0.45, 1.0, np.zeros(4), np.zeros(4))
     project_kernel(v4, f4, -1.0, 1.0, np.zeros(4))
-    finish_kernel(np.zeros(12), 8, f4, -1.0, 1.0, True, np.zeros(4))
     set_x0_kernel(np.zeros(8), np.ones(8), lo, hi, lo.copy(), hi.copy())
     ref = np.zeros((10, 8))
     ref4 = np.zeros((10, 4))
@@ -314,30 +313,6 @@ def warm_up() -> None:
 
 
 _WARM = False
-
-
-@_jit
-def finish_kernel(z, iu0, a, b, u_max, project, out):
-    """Feedback epilogue: ``out = clip(z[iu0:iu0+4])``, projected onto ``a.u <= b`` and the box
-    when ``project`` and the row is violated. Returns ``(finite, projected, a.out)``;
-    ``finite`` is False if ``z`` has a NaN/inf anywhere."""
-    total = 0.0
-    for i in range(z.shape[0]):
-        total += z[i]
-    finite = math.isfinite(total)
-    g = -b
-    for i in range(4):
-        out[i] = min(u_max, max(-u_max, z[iu0 + i]))
-        g += a[i] * out[i]
-    projected = False
-    if finite and project and g > 0.0:
-        u = out.copy()
-        project_kernel(u, a, b, u_max, out)
-        projected = True
-    au = 0.0
-    for i in range(4):
-        au += a[i] * out[i]
-    return finite, projected, au
 
 
 @_jit

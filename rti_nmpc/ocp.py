@@ -90,7 +90,6 @@ class ShootingController:
         self._h_buf = np.zeros(NU)
         self._p_buf = np.zeros(NU)
         self._u_buf = np.zeros(NU)
-        self._a_arr = np.zeros(NU)
         # fused (numba) RTI phases: possible for the default problem class
         self._fused_ok = (
             self._jit
@@ -479,6 +478,21 @@ class ShootingController:
         self.X[-1] = z[self.qp.ix[-1] : self.qp.ix[-1] + NX]
         self.y = sol.y
 
+    def _safe_input(self, raw: list[float], out: SolveOutcome) -> tuple[list[float], bool]:
+        """``raw`` clipped to the input box and, where the row (1d) is on and feasible but
+        violated, projected onto it and the box. Returns the input and whether it was projected."""
+        cfg = self.config
+        umax = cfg.u_max
+        a, b = out.a, out.b
+        u = [min(umax, max(-umax, c)) for c in raw]
+        if (
+            cfg.stability_constraint
+            and out.feasible
+            and (a[0] * u[0] + a[1] * u[1] + a[2] * u[2] + a[3] * u[3] > b)
+        ):
+            return self._project(u, a, b), True
+        return u, False
+
     def _finish(
         self,
         x: Array,
@@ -492,48 +506,18 @@ class ShootingController:
     ) -> StepResult:
         """Turn a solve outcome into ``u_0`` (clipped, projected onto the row) or a fallback."""
         cfg = self.config
-        umax = cfg.u_max
         projected = False
         a, b = out.a, out.b
         ok = out.fallback is Fallback.NONE
-        if ok and self._jit:
-            assert out.solution is not None
-            self._a_arr[:] = a
-            _, projected, _ = kernels.finish_kernel(
-                out.solution.z,
-                NX,
-                self._a_arr,
-                b,
-                umax,
-                cfg.stability_constraint and out.feasible,
-                self._u_buf,
-            )
-            self._accept(out.solution)
-            u = self._u_buf.tolist()
-        elif ok:
+        if ok:
             assert out.solution is not None
             self._accept(out.solution)
-            u = [min(umax, max(-umax, c)) for c in self.U[0].tolist()]
-            if (
-                cfg.stability_constraint
-                and out.feasible
-                and (a[0] * u[0] + a[1] * u[1] + a[2] * u[2] + a[3] * u[3] > b)
-            ):
-                u = self._project(u, a, b)
-                projected = True
+            u, projected = self._safe_input(self.U[0].tolist(), out)
         else:
             # fallback: saturated h(x); where the row is feasible, projected onto it, so (1d)
             # holds for the fallback too (clipping alone can break it)
-            h = out.h
-            if all(math.isfinite(c) for c in h):
-                u = [min(umax, max(-umax, c)) for c in h]
-                if (
-                    cfg.stability_constraint
-                    and out.feasible
-                    and (a[0] * u[0] + a[1] * u[1] + a[2] * u[2] + a[3] * u[3] > b)
-                ):
-                    u = self._project(u, a, b)
-                    projected = True
+            if all(math.isfinite(c) for c in out.h):
+                u, projected = self._safe_input(out.h, out)
             else:
                 u = [0.0, 0.0, 0.0, 0.0]
             # a sane guess for the next step: roll out the fallback policy from here
