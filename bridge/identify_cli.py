@@ -21,6 +21,7 @@ import json
 import math
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -273,7 +274,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=3.0,
         metavar="M",
         help="abort (hold, land) if the vehicle gets farther than M metres from where the "
-        "excitation started on any axis (default 3)",
+        "excitation started on any axis; u/v/w steps are shortened to move at most 60 %% of "
+        "it (default 3)",
     )
     ex.add_argument(
         "--altitude",
@@ -306,18 +308,38 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="DIR",
         help="also write the flight's per-sample log (.npz/.csv) and .tlog here",
     )
-    ex.add_argument("--frame", choices=("local", "body", "body-offset"), default="local")
-    ex.add_argument("--dialect", choices=("ardupilot", "px4"), default=None)
-    ex.add_argument("--on-exit", choices=("land", "loiter"), default="land")
-    ex.add_argument("--telemetry-hz", type=_positive, default=50.0, metavar="HZ")
-    ex.add_argument("--stale", dest="stale_s", type=_positive, default=0.25, metavar="S")
-    ex.add_argument("--link-lost", dest="link_lost_s", type=_positive, default=5.0, metavar="S")
-    ex.add_argument("--heartbeat-timeout", type=_positive, default=10.0, metavar="S")
-    ex.add_argument("--ready-timeout", type=_positive, default=90.0, metavar="S")
-    ex.add_argument("--takeoff-timeout", type=_positive, default=40.0, metavar="S")
-    ex.add_argument("--signing-key", default=None, metavar="FILE")
-    ex.add_argument("--source-system", type=int, default=1, metavar="ID")
-    ex.add_argument("--source-component", type=int, default=191, metavar="ID")
+    same = "as 'rti-nmpc fly'"
+    ex.add_argument(
+        "--frame",
+        choices=("local", "body", "body-offset"),
+        default="local",
+        help=f"setpoint frame: LOCAL_NED (default), BODY_NED, BODY_OFFSET_NED ({same})",
+    )
+    ex.add_argument("--dialect", choices=("ardupilot", "px4"), default=None, help=same)
+    ex.add_argument(
+        "--on-exit",
+        choices=("land", "loiter"),
+        default="land",
+        help="after the excitation (or an abort) and a 1 s zero-velocity hold (default land)",
+    )
+    ex.add_argument("--telemetry-hz", type=_positive, default=50.0, metavar="HZ", help=same)
+    ex.add_argument(
+        "--stale",
+        dest="stale_s",
+        type=_positive,
+        default=0.25,
+        metavar="S",
+        help="telemetry older than this (vehicle s) aborts the excitation (default 0.25)",
+    )
+    ex.add_argument(
+        "--link-lost", dest="link_lost_s", type=_positive, default=5.0, metavar="S", help=same
+    )
+    ex.add_argument("--heartbeat-timeout", type=_positive, default=10.0, metavar="S", help=same)
+    ex.add_argument("--ready-timeout", type=_positive, default=90.0, metavar="S", help=same)
+    ex.add_argument("--takeoff-timeout", type=_positive, default=40.0, metavar="S", help=same)
+    ex.add_argument("--signing-key", default=None, metavar="FILE", help=same)
+    ex.add_argument("--source-system", type=int, default=1, metavar="ID", help=same)
+    ex.add_argument("--source-component", type=int, default=191, metavar="ID", help=same)
     ex.add_argument("--quiet", action="store_true", help="only warnings and errors from the flight")
     p.set_defaults(func=run)
     return p
@@ -332,7 +354,10 @@ def format_fit(f: AxisFit) -> str:
     """One line per axis."""
     if not f.ok and not math.isfinite(f.gain):
         return f"  {f.axis}: REFUSED: {f.reason}"
-    sd = lambda v: f" +/- {_fmt(v, '.2g')}" if math.isfinite(v) else ""  # noqa: E731
+
+    def sd(v: float) -> str:
+        return f" +/- {_fmt(v, '.2g')}" if math.isfinite(v) else ""
+
     head = "REFUSED: " + f.reason + "; fit was " if not f.ok else ""
     line = (
         f"  {f.axis}: {head}K = {_fmt(f.gain)}{sd(f.gain_sd)}, tau = {_fmt(f.tau_s)}"
@@ -438,12 +463,14 @@ def _error(msg: object) -> int:
 
 
 # -- the live path -------------------------------------------------------------------------------
-def _fly_excitation(args: argparse.Namespace, base: Any) -> tuple[int, str | None, Any, bool]:
+def _fly_excitation(
+    args: argparse.Namespace, base: Any, scale: tuple[float, float, float, float]
+) -> tuple[int, str | None, Any, bool]:
     """Fly the excitation; (exit code, tlog path, (t_start, t_end) window, tlog is temporary)."""
     from .excite import ExcitationFlight, plan_excitation
     from .runner import FlyOptions
 
-    speed = tuple(float(k) / float(s) for k, s in zip(base.gain, base.input_scale, strict=True))
+    speed = tuple(float(k) / float(s) for k, s in zip(base.gain, scale, strict=True))
     plan, notes = plan_excitation(
         args.axes,
         args.amplitude,
@@ -482,7 +509,7 @@ def _fly_excitation(args: argparse.Namespace, base: Any) -> tuple[int, str | Non
         target_system=args.target_system,
         quiet=args.quiet,
     )
-    flight = ExcitationFlight(opts, plan, base)
+    flight = ExcitationFlight(opts, plan, replace(base, input_scale=scale))
     for n in notes:
         flight.say(n)
     result = flight.run()
@@ -529,13 +556,13 @@ def run(args: argparse.Namespace) -> int:
     tmp_tlog = None
     try:
         if args.connect is not None:
-            code, tlog, window, temp = _fly_excitation(args, base)
+            code, tlog, window, temp = _fly_excitation(args, base, scale)
             if code != 0:
                 return int(code)
             if tlog is None:
                 return _error("the flight wrote no .tlog to fit")
             tmp_tlog = tlog if temp else None
-            rec = read_any(tlog, telemetry=args.telemetry)
+            rec = read_any(tlog, target_system=args.target_system, telemetry=args.telemetry)
             data = resample(rec, dt=args.dt, window=window)
             source = f"excitation flight ({Path(tlog).name})"
         else:

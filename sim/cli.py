@@ -37,7 +37,10 @@ EXTERNAL: dict[str, tuple[str, str]] = {
         "fly a scenario against a MAVLink endpoint (needs pymavlink)",
     ),
     "plant": ("bridge.cli:add_plant_parser", "run the MAVLink plant stub (needs pymavlink)"),
-    "identify": ("bridge.identify_cli:add_parser", "identify K/tau of a vehicle from a flight log"),
+    "identify": (
+        "bridge.identify_cli:add_parser",
+        "identify K, tau and delay per axis from a flight log or a step-test flight",
+    ),
     "profile": ("sim.profile:add_parser", "profile the controller's step time"),
 }
 

@@ -1,0 +1,588 @@
+"""First-order fit per body axis (SPEC section 1) on uniformly sampled data. Pure numpy/scipy.
+
+Model of one axis (u forward, v left, w up in m/s; r yaw rate CCW in rad/s)::
+
+    v_dot(t) = (-v(t) + K u(t - D)) / tau
+
+with ``u`` the normalized command (physical setpoint / ``input_scale``), ``K`` the gain,
+``tau`` the time constant and ``D >= 0`` a pure delay. The data are on a uniform grid
+``t_k = t_0 + k dt``: ``command[k]`` is the setpoint in force over ``[t_k, t_k + dt)`` (zero-order
+hold), ``measured[k]`` the velocity at ``t_k``. Writing ``D = (m + f) dt`` (integer ``m``,
+``0 <= f < 1``), the model is discretized *exactly*::
+
+    v[k+1] = a v[k] + K (1 - a1) u[k-m] + K (a1 - a) u[k-m-1],
+    a = exp(-dt / tau),  a1 = exp(-(1 - f) dt / tau)
+
+so delays between grid points are fitted too (not rounded to a sample).
+
+**Output-error least squares.** The parameters minimize the sum of squared differences
+between the measured velocity and the model's *simulated* response to the recorded command
+(one free initial velocity per contiguous segment of data). Unlike the one-step
+(equation-error, ARX) regression ``v[k+1] ~ a v[k] + b u[k]``, this is not biased by
+measurement noise on ``v`` (noise on the regressor ``v[k]`` would pull ``a`` towards 0, i.e.
+``tau`` down). For fixed ``(tau, D)`` the simulated output is linear in ``K`` and the initial
+velocities, which are eliminated in closed form (variable projection); ``tau`` is searched on a
+log grid then refined (bounded Brent), the delay over every grid step in ``[0, max_delay]`` then
+refined between steps, and the best (least squared error) wins. Parameter standard deviations
+come from the Gauss-Newton covariance at the optimum, scaled up for the residuals' lag-1
+autocorrelation (AR(1) factor): indicative, not a guarantee (model error is not noise).
+
+Refusals (:attr:`AxisFit.ok` False, :attr:`AxisFit.reason` says why): no usable samples, too
+few samples or too short a span, a command or a response that barely varies (too little
+excitation), a time constant at the search bound, a gain that is not positive, or an R^2 below
+``min_r2``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import minimize_scalar
+from scipy.signal import lfilter
+
+Array = NDArray[np.float64]
+
+AXES = ("u", "v", "w", "r")
+UNITS = ("m/s", "m/s", "m/s", "rad/s")
+AXIS_NAMES = ("forward", "lateral (left)", "vertical (up)", "yaw rate (CCW)")
+
+
+class IdentifyError(ValueError):
+    """The data cannot be used for identification (the message says why and what to do)."""
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """Search ranges and acceptance thresholds of :func:`fit_axis`.
+
+    Attributes:
+        delay_s: fixed pure delay, s; None searches ``[0, max_delay_s]``.
+        max_delay_s: upper end of the delay search, s.
+        tau_min_s, tau_max_s: time-constant search range, s (the lower end is raised to
+            ``dt / 5``: a lag much faster than the sample period cannot be identified).
+        min_samples: fewest usable samples per axis.
+        min_span_s: shortest usable time per axis, s.
+        min_segment_s: contiguous stretches shorter than this are not used, s.
+        min_command_std: least standard deviation of the *physical* command, m/s or rad/s.
+        min_response_std: least standard deviation of the measured response, m/s or rad/s.
+        min_r2: least coefficient of determination of the fit.
+    """
+
+    delay_s: float | None = None
+    max_delay_s: float = 1.0
+    tau_min_s: float = 0.02
+    tau_max_s: float = 20.0
+    min_samples: int = 50
+    min_span_s: float = 3.0
+    min_segment_s: float = 1.0
+    min_command_std: float = 0.05
+    min_response_std: float = 0.02
+    min_r2: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.delay_s is not None and not (math.isfinite(self.delay_s) and self.delay_s >= 0):
+            raise ValueError(f"delay {self.delay_s!r}: give a number of seconds >= 0")
+        if not (math.isfinite(self.max_delay_s) and self.max_delay_s >= 0):
+            raise ValueError(f"max delay {self.max_delay_s!r}: give a number of seconds >= 0")
+        if not (0 < self.tau_min_s < self.tau_max_s):
+            raise ValueError("tau search range: need 0 < tau_min_s < tau_max_s")
+
+
+@dataclass(frozen=True)
+class UniformData:
+    """A flight on a uniform time grid, in the controller's body frame (FLU, yaw rate CCW).
+
+    Attributes:
+        t: grid times, s (vehicle clock), shape (N,).
+        dt: grid period, s.
+        command: physical setpoint per axis (u, v, w in m/s, r in rad/s) in force over
+            ``[t_k, t_k + dt)``; NaN where unknown (no setpoint, not obeyed, mode).
+        measured: measured body velocity / yaw rate at ``t_k``; NaN where missing.
+        source: where the data came from (one line).
+        notes: things the reader noticed (skipped messages, assumptions).
+        info: details for the report (JSON-able).
+    """
+
+    t: Array
+    dt: float
+    command: Array
+    measured: Array
+    source: str = ""
+    notes: tuple[str, ...] = ()
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = np.asarray(self.t).shape[0]
+        if np.asarray(self.command).shape != (n, 4) or np.asarray(self.measured).shape != (n, 4):
+            raise ValueError("UniformData: command and measured must be (N, 4) like t (N,)")
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"UniformData: dt {self.dt!r} must be > 0")
+
+
+@dataclass(frozen=True)
+class AxisFit:
+    """Result for one axis; the numbers are NaN when the axis could not be fitted at all."""
+
+    axis: str
+    ok: bool
+    reason: str
+    gain: float = math.nan
+    tau_s: float = math.nan
+    delay_s: float = math.nan
+    gain_sd: float = math.nan
+    tau_sd: float = math.nan
+    delay_sd: float = math.nan
+    residual_rho: float = math.nan
+    r2: float = math.nan
+    rms: float = math.nan
+    samples: int = 0
+    span_s: float = 0.0
+    t_first_s: float = math.nan
+    t_last_s: float = math.nan
+    segments: int = 0
+    command_std: float = math.nan
+    response_std: float = math.nan
+    input_scale: float = 1.0
+    notes: tuple[str, ...] = ()
+    simulated: Array | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def unit(self) -> str:
+        return UNITS[AXES.index(self.axis)]
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (NaN -> None)."""
+
+        def num(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+
+        return {
+            "axis": self.axis,
+            "ok": self.ok,
+            "reason": self.reason,
+            "gain": num(self.gain),
+            "gain_sd": num(self.gain_sd),
+            "tau_s": num(self.tau_s),
+            "tau_sd": num(self.tau_sd),
+            "delay_s": num(self.delay_s),
+            "delay_sd": num(self.delay_sd),
+            "r2": num(self.r2),
+            "residual_lag1_autocorrelation": num(self.residual_rho),
+            "rms": num(self.rms),
+            "rms_unit": self.unit,
+            "samples": self.samples,
+            "span_s": self.span_s,
+            "t_first_s": num(self.t_first_s),
+            "t_last_s": num(self.t_last_s),
+            "segments": self.segments,
+            "command_std": num(self.command_std),
+            "response_std": num(self.response_std),
+            "input_scale": self.input_scale,
+            "notes": list(self.notes),
+        }
+
+
+def segments_of(mask: NDArray[np.bool_], min_len: int) -> list[tuple[int, int]]:
+    """Inclusive index ranges ``(s, e)`` of the runs of True in ``mask``, ``min_len`` or longer."""
+    m = np.asarray(mask, dtype=bool)
+    if m.size == 0:
+        return []
+    d = np.diff(np.concatenate(([0], m.astype(np.int8), [0])))
+    starts = np.flatnonzero(d == 1)
+    ends = np.flatnonzero(d == -1) - 1
+    return [(int(s), int(e)) for s, e in zip(starts, ends, strict=True) if e - s + 1 >= min_len]
+
+
+class _Problem:
+    """Output-error cost of one axis for given (tau, delay), K and initial states eliminated."""
+
+    def __init__(
+        self, u: Array, y: Array, segs: list[tuple[int, int]], dt: float, m_max: int
+    ) -> None:
+        self.u, self.y, self.segs, self.dt = u, y, segs, dt
+        self.n_grid = y.size
+        # Every candidate delay is scored on the same samples: from m_max + 1 samples into a
+        # segment (where the delayed command is known for any delay up to m_max samples) to
+        # one past its end. Otherwise the window would shift with the delay and the cost would
+        # jump at every whole sample.
+        self.m_max = int(m_max)
+        self.evaluations = 0
+        # per segment: scored window [s0, j_end], its measurement mask and masked values
+        self._windows: list[tuple[int, int, NDArray[np.bool_], Array, bool]] = []
+        for s, e in segs:
+            s0 = s + self.m_max + 1
+            j_end = min(e + 1, self.n_grid - 1)
+            if j_end - s0 < 3:
+                continue
+            ys = y[s0 : j_end + 1]
+            mk = np.isfinite(ys)
+            self._windows.append((s0, j_end, mk, ys[mk], bool(mk.all())))
+
+    def _coefficients(self, tau: float, delay: float) -> tuple[int, float, float, float]:
+        dt = self.dt
+        q = delay / dt
+        m = math.floor(q + 1e-9)
+        if m > self.m_max:
+            raise ValueError(f"delay {delay:g} s is beyond the prepared window")
+        f = max(0.0, q - m)
+        a = math.exp(-dt / tau)
+        a1 = math.exp(-(1.0 - f) * dt / tau)
+        return m, a, 1.0 - a1, a1 - a
+
+    def _response(self, s0: int, j_end: int, m: int, a: float, c1: float, c2: float) -> Array:
+        """Unit-gain response on [s0, j_end] from a zero state at s0:
+        v[j+1] = a v[j] + c1 u[j-m] + c2 u[j-m-1]."""
+        w = c1 * self.u[s0 - m : j_end - m]
+        if c2 != 0.0:
+            w = w + c2 * self.u[s0 - m - 1 : j_end - m - 1]
+        x = np.empty(j_end - s0 + 1)
+        x[0] = 0.0
+        x[1:] = lfilter([1.0], [1.0, -a], w)
+        return x
+
+    @staticmethod
+    def _basis(a: float, n: int) -> Array:
+        b = np.empty(n)
+        b[0] = 1.0
+        b[1:] = np.cumprod(np.full(n - 1, a))
+        return b
+
+    def _pieces(
+        self, tau: float, delay: float
+    ) -> list[tuple[int, Array, Array, Array, NDArray[np.bool_]]]:
+        """Per segment: (first index, unit-gain response x, initial-state basis b, y, mask)."""
+        m, a, c1, c2 = self._coefficients(tau, delay)
+        out = []
+        for s0, j_end, mk, _, _ in self._windows:
+            x = self._response(s0, j_end, m, a, c1, c2)
+            out.append((s0, x, self._basis(a, x.size), self.y[s0 : j_end + 1], mk))
+        return out
+
+    def solve(self, tau: float, delay: float) -> tuple[float, float, int]:
+        """(SSE, K, n) at (tau, delay) with K and the initial velocities at their optimum."""
+        self.evaluations += 1
+        m, a, c1, c2 = self._coefficients(tau, delay)
+        sxx = sxy = syy = 0.0
+        n = 0
+        for s0, j_end, mk, ym, full in self._windows:
+            if ym.size < 3:
+                continue
+            x = self._response(s0, j_end, m, a, c1, c2)
+            b = self._basis(a, x.size)
+            if not full:
+                x, b = x[mk], b[mk]
+            bb = float(b @ b)
+            xb, yb = float(x @ b), float(ym @ b)
+            sxx += float(x @ x) - xb * xb / bb
+            sxy += float(x @ ym) - xb * yb / bb
+            syy += float(ym @ ym) - yb * yb / bb
+            n += ym.size
+        if n == 0 or sxx <= 1e-300:
+            return math.inf, math.nan, n
+        k = sxy / sxx
+        return max(0.0, syy - k * sxy), k, n
+
+    def mse(self, tau: float, delay: float) -> float:
+        sse, _, n = self.solve(tau, delay)
+        return sse / n if n else math.inf
+
+    def simulate(self, k: float, tau: float, delay: float) -> tuple[Array, Array]:
+        """(simulated response on the grid (NaN where not modelled), initial velocities)."""
+        sim = np.full(self.n_grid, np.nan)
+        v0s = []
+        for s0, x, b, ys, mk in self._pieces(tau, delay):
+            bm = b[mk]
+            bb = float(bm @ bm)
+            v0 = float((ys[mk] - k * x[mk]) @ bm) / bb if bb > 0 else 0.0
+            v0s.append(v0)
+            sim[s0 : s0 + x.size] = k * x + v0 * b
+        return sim, np.asarray(v0s)
+
+    def jacobian_sd(
+        self,
+        k: float,
+        tau: float,
+        delay: float,
+        sse: float,
+        with_delay: bool,
+        inflation: float = 1.0,
+    ) -> tuple[float, float, float]:
+        """Standard deviations of (K, tau, delay) from the Gauss-Newton covariance.
+
+        The initial velocities are nuisance parameters (columns of their own); the delay is a
+        parameter only when it was searched (``with_delay``; else its sd is NaN). ``inflation``
+        multiplies the result (correlated residuals, see :func:`ar1_inflation`)."""
+        v0 = {s0: (x, b, mk) for s0, x, b, _, mk in self._pieces(tau, delay)}
+        h_t = tau * 1e-4
+        h_d = max(1e-5, self.dt * 1e-3)
+        variants = [(tau + h_t, delay), (tau - h_t, delay)]
+        if with_delay:
+            variants += [(tau, delay + h_d), (tau, max(0.0, delay - h_d))]
+
+        def response(tau_: float, d_: float) -> Array:
+            out = np.full(self.n_grid, np.nan)
+            for s0, x, _b, _, _ in self._pieces(tau_, d_):
+                out[s0 : s0 + x.size] = x
+            return out
+
+        base = response(tau, delay)
+        sims = [response(*v) for v in variants]
+        mask = np.isfinite(self.y) & np.isfinite(base)
+        for s_ in sims:
+            mask &= np.isfinite(s_)
+        # initial-state columns: a^(j - s0) on each segment
+        blocks = []
+        for s0, (x, b, _) in v0.items():
+            col = np.zeros(self.n_grid)
+            col[s0 : s0 + x.size] = b
+            blocks.append(col[mask])
+        rows = int(mask.sum())
+        cols = [base[mask], k * (sims[0][mask] - sims[1][mask]) / (2 * h_t)]
+        if with_delay:
+            dd = delay + h_d - max(0.0, delay - h_d)
+            cols.append(k * (sims[2][mask] - sims[3][mask]) / dd)
+        jac = np.column_stack(cols + blocks)
+        p = jac.shape[1]
+        if rows <= p:
+            return math.nan, math.nan, math.nan
+        sigma2 = sse / (rows - p)
+        try:
+            cov = sigma2 * np.linalg.inv(jac.T @ jac)
+        except np.linalg.LinAlgError:
+            return math.nan, math.nan, math.nan
+        d = np.diag(cov)
+        sd = [float(math.sqrt(v)) * inflation if v >= 0 else math.nan for v in d[:3]]
+        return sd[0], sd[1], (sd[2] if with_delay else math.nan)
+
+
+def ar1_inflation(residual: Array) -> tuple[float, float]:
+    """(lag-1 autocorrelation rho, sd inflation sqrt((1 + rho) / (1 - rho))) of residuals.
+
+    Correlated residuals carry less information than white ones: the Gauss-Newton sd assumes
+    white residuals, so it is scaled by the AR(1) variance factor (1 when rho <= 0, at most 10).
+    """
+    r = np.asarray(residual, dtype=float)
+    a, b = r[:-1], r[1:]
+    ok = np.isfinite(a) & np.isfinite(b)
+    den = float(np.sum(a[ok] ** 2))
+    if den <= 0 or ok.sum() < 10:
+        return math.nan, 1.0
+    rho = float(np.sum(a[ok] * b[ok])) / den
+    if rho <= 0:
+        return rho, 1.0
+    return rho, min(10.0, math.sqrt((1.0 + rho) / max(1e-6, 1.0 - rho)))
+
+
+def _best_tau(
+    prob: _Problem, delay: float, lo: float, hi: float, grid: int, xatol: float = 1e-6
+) -> tuple[float, float]:
+    """(tau, mse) minimizing the output error at ``delay`` over ``[lo, hi]`` (log scale):
+    a ``grid``-point scan (none if < 3), then bounded Brent to ``xatol`` in log tau."""
+    llo, lhi = math.log(lo), math.log(hi)
+    if grid >= 3:
+        pts = np.linspace(llo, lhi, grid)
+        vals = np.array([prob.mse(math.exp(p), delay) for p in pts])
+        i = int(np.argmin(vals))
+        a_, b_ = pts[max(0, i - 1)], pts[min(grid - 1, i + 1)]
+    else:
+        a_, b_ = llo, lhi
+    if not b_ > a_:
+        return math.exp(a_), prob.mse(math.exp(a_), delay)
+    res = minimize_scalar(
+        lambda p: prob.mse(math.exp(p), delay),
+        bounds=(a_, b_),
+        method="bounded",
+        options={"xatol": xatol},
+    )
+    return float(math.exp(res.x)), float(res.fun)
+
+
+def fit_axis(
+    axis: str,
+    t: Array,
+    command: Array,
+    measured: Array,
+    dt: float,
+    *,
+    input_scale: float = 1.0,
+    settings: FitSettings | None = None,
+) -> AxisFit:
+    """Fit K, tau and the delay of one axis (see the module docstring).
+
+    ``command`` is the physical setpoint (NaN where unknown), ``measured`` the response (NaN
+    where missing), both on the uniform grid ``t`` of period ``dt``.
+    """
+    cfg = settings if settings is not None else FitSettings()
+    unit = UNITS[AXES.index(axis)]
+    u_phys = np.asarray(command, dtype=float)
+    y = np.asarray(measured, dtype=float)
+    tt = np.asarray(t, dtype=float)
+    d_max = cfg.max_delay_s if cfg.delay_s is None else cfg.delay_s
+    m_max = max(0, math.floor(d_max / dt + 1e-9))
+    min_len = max(5, math.ceil(cfg.min_segment_s / dt - 1e-9))
+    # a stretch of known commands is scored from m_max + 1 samples in to one past its end
+    segs = segments_of(np.isfinite(u_phys), min_len + m_max)
+    base: dict[str, Any] = {"axis": axis, "input_scale": float(input_scale)}
+    if not segs:
+        n_known = int(np.isfinite(u_phys).sum())
+        why = (
+            "no sample with a known command"
+            if n_known == 0
+            else f"the known commands ({n_known} samples) come in stretches shorter than "
+            f"{(min_len + m_max) * dt:.3g} s ({cfg.min_segment_s:g} s plus the longest delay "
+            "searched)"
+        )
+        return AxisFit(ok=False, reason=f"no usable data: {why}", **base)
+    used = np.zeros(u_phys.size, dtype=bool)
+    for s, e in segs:
+        used[s + m_max + 1 : e + 2] = True
+    used &= np.isfinite(y)
+    n_used = int(used.sum())
+    span = n_used * dt
+    u_at = np.concatenate([u_phys[s : e + 1] for s, e in segs])
+    cmd_std = float(np.std(u_at))
+    resp_std = float(np.std(y[used])) if n_used else math.nan
+    base.update(
+        samples=n_used,
+        span_s=span,
+        segments=len(segs),
+        command_std=cmd_std,
+        response_std=resp_std,
+        t_first_s=float(tt[used][0]) if n_used else math.nan,
+        t_last_s=float(tt[used][-1]) if n_used else math.nan,
+    )
+    if n_used < cfg.min_samples or span < cfg.min_span_s:
+        return AxisFit(
+            ok=False,
+            reason=f"too few samples: {n_used} ({span:.1f} s) with a known command and a "
+            f"measurement; need at least {cfg.min_samples} and {cfg.min_span_s:g} s",
+            **base,
+        )
+    if not cmd_std >= cfg.min_command_std:
+        return AxisFit(
+            ok=False,
+            reason=f"too little excitation: the {axis} command barely varies (std "
+            f"{cmd_std:.3g} {unit} < {cfg.min_command_std:g}); fly steps or a doublet on {axis}",
+            **base,
+        )
+    if not resp_std >= cfg.min_response_std:
+        return AxisFit(
+            ok=False,
+            reason=f"too little excitation: the measured {axis} barely varies (std "
+            f"{resp_std:.3g} {unit} < {cfg.min_response_std:g}) although the command does; "
+            "was the vehicle obeying the setpoints (mode, armed, airborne)?",
+            **base,
+        )
+    u = u_phys / float(input_scale)
+    prob = _Problem(u, y, segs, dt, m_max)
+    tau_lo = max(cfg.tau_min_s, dt / 5.0)
+    tau_hi = cfg.tau_max_s
+    notes: list[str] = []
+    if cfg.delay_s is not None:
+        delay = float(cfg.delay_s)
+        tau, _ = _best_tau(prob, delay, tau_lo, tau_hi, 17)
+    else:
+        # coarse: every `stride` grid steps (at most ~25 delays), then refined in between
+        stride = max(1, math.ceil(m_max / 25))
+        coarse = []  # (delay, tau, mse)
+        for m in [*range(0, m_max + 1, stride), *([m_max] if m_max % stride else [])]:
+            tau_m, f = _best_tau(prob, m * dt, tau_lo, tau_hi, 13, 1e-3)
+            coarse.append((m * dt, tau_m, f))
+        ib = min(range(len(coarse)), key=lambda j: coarse[j][2])
+        best = (coarse[ib][2], coarse[ib][0], coarse[ib][1])
+        _, d0, tau0 = best
+        d_lo, d_hi = max(0.0, d0 - stride * dt), min(m_max * dt, d0 + stride * dt)
+        if d_hi > d_lo:
+            # tau trades off against the delay: bracket it by the neighbours' best taus
+            near = [coarse[j][1] for j in (ib - 1, ib, ib + 1) if 0 <= j < len(coarse)]
+            t_lo, t_hi = max(tau_lo, min(near) / 1.5), min(tau_hi, max(near) * 1.5)
+            res = minimize_scalar(
+                lambda d: _best_tau(prob, d, t_lo, t_hi, 0, 1e-4)[1],
+                bounds=(d_lo, d_hi),
+                method="bounded",
+                options={"xatol": 1e-4 * max(dt, 1e-3)},
+            )
+            d1 = float(res.x)
+            tau1, f1 = _best_tau(prob, d1, t_lo, t_hi, 0, 1e-4)
+            delay, tau = (d1, tau1) if f1 <= best[0] else (d0, tau0)
+        else:
+            delay, tau = d0, tau0
+        # polish tau at the chosen delay
+        tau, _ = _best_tau(prob, delay, max(tau_lo, tau / 1.1), min(tau_hi, tau * 1.1), 0)
+        if cfg.max_delay_s > 0 and delay >= cfg.max_delay_s - 0.5 * dt:
+            notes.append(f"delay at the search limit ({cfg.max_delay_s:g} s): raise --max-delay")
+    sse, k, n = prob.solve(tau, delay)
+    sim, _ = prob.simulate(k, tau, delay)
+    res_mask = np.isfinite(sim) & np.isfinite(y)
+    yr = y[res_mask]
+    sst = float(np.sum((yr - yr.mean()) ** 2)) if yr.size else 0.0
+    r2 = 1.0 - sse / sst if sst > 0 else math.nan
+    rms = math.sqrt(sse / n) if n else math.nan
+    rho, infl = ar1_inflation(y - sim)
+    k_sd, tau_sd, delay_sd = prob.jacobian_sd(k, tau, delay, sse, cfg.delay_s is None, infl)
+    base.update(
+        gain=float(k),
+        tau_s=float(tau),
+        delay_s=float(delay),
+        gain_sd=k_sd,
+        tau_sd=tau_sd,
+        delay_sd=delay_sd,
+        residual_rho=rho,
+        r2=float(r2),
+        rms=float(rms),
+        simulated=sim,
+    )
+    if tau <= tau_lo * 1.02 or tau >= tau_hi / 1.02:
+        return AxisFit(
+            ok=False,
+            reason=f"no first-order fit: tau = {tau:.3g} s is at the search bound "
+            f"[{tau_lo:.3g}, {tau_hi:.3g}] s",
+            notes=tuple(notes),
+            **base,
+        )
+    if not k > 0:
+        return AxisFit(
+            ok=False,
+            reason=f"the gain K = {k:.3g} is not positive: the response opposes the command "
+            "(check the log's frames and axes)",
+            notes=tuple(notes),
+            **base,
+        )
+    if not r2 >= cfg.min_r2:
+        return AxisFit(
+            ok=False,
+            reason=f"poor fit: R^2 = {r2:.3f} < {cfg.min_r2:g} (the response is not explained by "
+            "a first-order lag of the command: noise, disturbances or setpoints not obeyed)",
+            notes=tuple(notes),
+            **base,
+        )
+    return AxisFit(ok=True, reason="", notes=tuple(notes), **base)
+
+
+def fit_all(
+    data: UniformData,
+    axes: tuple[str, ...] = AXES,
+    *,
+    input_scale: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0),
+    settings: FitSettings | None = None,
+) -> list[AxisFit]:
+    """:func:`fit_axis` for each of ``axes`` (a subset of ``AXES``, in that order)."""
+    out = []
+    for name in axes:
+        i = AXES.index(name)
+        out.append(
+            fit_axis(
+                name,
+                data.t,
+                data.command[:, i],
+                data.measured[:, i],
+                data.dt,
+                input_scale=float(input_scale[i]),
+                settings=settings,
+            )
+        )
+    return out
