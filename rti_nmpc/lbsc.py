@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from . import lyapunov
 from .config import NmpcConfig
-from .reference import Reference
+from .reference import Reference, ReferenceSamples
 from .result import Fallback, StabilityInfo, Status, StepResult, Timing
 from .vehicle import Vehicle
 
@@ -35,13 +35,26 @@ class LbscController:
         self.config = config if config is not None else NmpcConfig()
         self._s = vehicle.s_diag
         self._f = vehicle.f_diag
-        self._last_psi: float | None = None
+        self._cache: ReferenceSamples | None = None
         self.saturated_steps = 0
         self.steps = 0
 
+    def _sample(self, t: float) -> tuple[ReferenceSamples, int]:
+        """The reference at ``t``: a row of a cached grid when ``t`` is on it (the yaw branch
+        does not matter: (C1) wraps the yaw error)."""
+        dt = self.config.dt_s
+        c = self._cache
+        if c is not None:
+            kf = (t - float(c.t_s[0])) / dt
+            k = round(kf)
+            if abs(kf - k) <= 1e-7 and 0 <= k < c.t_s.size:
+                return c, k
+        self._cache = self.reference.sample(t + dt * np.arange(256))
+        return self._cache, 0
+
     def reset(self) -> None:
-        """Forget the yaw continuity hint and the counters."""
-        self._last_psi = None
+        """Forget the cached reference and the counters."""
+        self._cache = None
         self.saturated_steps = self.steps = 0
 
     def step(self, x: Array, t: float) -> StepResult:
@@ -64,12 +77,12 @@ class LbscController:
                 stab,
                 t,
             )
-        ref = self.reference.sample(np.array([t]), psi_hint=float(xa[3]))
+        ref, k = self._sample(t)
         lt = lyapunov.terms(
             xa,
-            ref.state[0, :4].copy(),
-            ref.eta_dot[0],
-            ref.eta_ddot[0],
+            ref.state[k, :4].copy(),
+            ref.eta_dot[k],
+            ref.eta_ddot[k],
             self._s,
             self._f,
             cfg.alpha1,
