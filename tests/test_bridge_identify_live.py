@@ -55,7 +55,9 @@ def check_fit(doc, plant, rel=0.05, delay=None):
         assert a["tau_s"] == pytest.approx(t, rel=rel), (a["axis"], a["tau_s"], t)
         assert a["r2"] > 0.98
         if delay is not None:
-            assert a["delay_s"] == pytest.approx(delay, abs=0.03), (a["axis"], a["delay_s"])
+            # (the stub steps its clock in 10 ms ticks and the bridge samples it over a real
+            # link: the apparent delay can be a few ticks off at a high speed-up)
+            assert a["delay_s"] == pytest.approx(delay, abs=0.045), (a["axis"], a["delay_s"])
 
 
 def excite(dialect, plant, vehicle, plan, tlog, *, speedup, during=None, **fly):
@@ -102,7 +104,7 @@ def test_identify_connect_recovers_the_stub(tmp_path, capsys):
     )
     out, js, tlog = tmp_path / "quad.toml", tmp_path / "fit.json", tmp_path / "flight.tlog"
     with fast_thread_switching():
-        stub = start_stub("ardupilot", None, speedup=20.0, plant=plant, ready_after_s=1.0)
+        stub = start_stub("ardupilot", None, speedup=8.0, plant=plant, ready_after_s=1.0)
         try:
             t0 = time.monotonic()
             code = run_cli(
