@@ -26,17 +26,118 @@ EXIT_CODES = """exit codes:
 
 
 def _positive(text: str) -> float:
-    v = float(text)
+    """argparse type: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number > 0") from None
     if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(f"{text!r}: give a number > 0")
     return v
 
 
 def _nonneg(text: str) -> float:
-    v = float(text)
+    """argparse type: a finite number >= 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number >= 0") from None
     if not (math.isfinite(v) and v >= 0):
         raise argparse.ArgumentTypeError(f"{text!r}: give a number >= 0")
     return v
+
+
+def add_link_arguments(group: Any, *, stale_help: str | None = None) -> None:
+    """The link, timeout and identity options of ``fly``, shared with ``identify --connect``
+    (same names, defaults and meaning); :func:`link_options` turns them into FlyOptions."""
+    if stale_help is None:
+        stale_help = "telemetry older than this (vehicle s) -> zero-velocity hold (default 0.25)"
+    group.add_argument(
+        "--dialect",
+        choices=("ardupilot", "px4"),
+        default=None,
+        help="force the autopilot rules (default: detected from the heartbeat)",
+    )
+    group.add_argument(
+        "--telemetry-hz",
+        type=_positive,
+        default=50.0,
+        metavar="HZ",
+        help="requested telemetry rate (default 50)",
+    )
+    group.add_argument(
+        "--stale",
+        dest="stale_s",
+        type=_positive,
+        default=0.25,
+        metavar="S",
+        help=stale_help,
+    )
+    group.add_argument(
+        "--link-lost",
+        dest="link_lost_s",
+        type=_positive,
+        default=5.0,
+        metavar="S",
+        help="no telemetry for this long (vehicle s) -> give up: hold, exit action, exit 4",
+    )
+    group.add_argument(
+        "--heartbeat-timeout",
+        type=_positive,
+        default=10.0,
+        metavar="S",
+        help="wait at most this long (wall s) for the vehicle's heartbeat (default 10)",
+    )
+    group.add_argument(
+        "--ready-timeout",
+        type=_positive,
+        default=90.0,
+        metavar="S",
+        help="wait at most this long (vehicle s) for the EKF / arming (default 90)",
+    )
+    group.add_argument(
+        "--takeoff-timeout",
+        type=_positive,
+        default=40.0,
+        metavar="S",
+        help="wait at most this long (vehicle s) for the take-off altitude (default 40)",
+    )
+    group.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing key file (32 bytes, 64 hex chars or a passphrase); "
+        "signs everything and rejects unsigned messages",
+    )
+    group.add_argument(
+        "--source-system", type=int, default=1, metavar="ID", help="our system id (default 1)"
+    )
+    group.add_argument(
+        "--source-component",
+        type=int,
+        default=191,
+        metavar="ID",
+        help="our component id (default 191, MAV_COMP_ID_ONBOARD_COMPUTER)",
+    )
+
+
+def link_options(args: argparse.Namespace) -> dict[str, Any]:
+    """FlyOptions keywords of :func:`add_link_arguments`' options (+ ``--target-system``,
+    ``--quiet``, which both commands have)."""
+    return {
+        "dialect": args.dialect,
+        "telemetry_hz": args.telemetry_hz,
+        "stale_s": args.stale_s,
+        "link_lost_s": args.link_lost_s,
+        "heartbeat_timeout_s": args.heartbeat_timeout,
+        "ready_timeout_s": args.ready_timeout,
+        "takeoff_timeout_s": args.takeoff_timeout,
+        "signing_key": args.signing_key,
+        "source_system": args.source_system,
+        "source_component": args.source_component,
+        "target_system": args.target_system,
+        "quiet": args.quiet,
+    }
 
 
 def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -148,78 +249,12 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
         "normalized input to m/s and rad/s",
     )
     p.add_argument(
-        "--dialect",
-        choices=("ardupilot", "px4"),
-        default=None,
-        help="force the autopilot rules (default: detected from the heartbeat)",
-    )
-    p.add_argument(
         "--telemetry",
         choices=("position", "odometry"),
         default="position",
         help="state from LOCAL_POSITION_NED + ATTITUDE (default) or ODOMETRY",
     )
-    p.add_argument(
-        "--telemetry-hz",
-        type=_positive,
-        default=50.0,
-        metavar="HZ",
-        help="requested telemetry rate (default 50)",
-    )
-    p.add_argument(
-        "--stale",
-        dest="stale_s",
-        type=_positive,
-        default=0.25,
-        metavar="S",
-        help="telemetry older than this (vehicle s) -> zero-velocity hold (default 0.25)",
-    )
-    p.add_argument(
-        "--link-lost",
-        dest="link_lost_s",
-        type=_positive,
-        default=5.0,
-        metavar="S",
-        help="no telemetry for this long (vehicle s) -> give up: hold, exit action, exit 4",
-    )
-    p.add_argument(
-        "--heartbeat-timeout",
-        type=_positive,
-        default=10.0,
-        metavar="S",
-        help="wait at most this long (wall s) for the vehicle's heartbeat (default 10)",
-    )
-    p.add_argument(
-        "--ready-timeout",
-        type=_positive,
-        default=90.0,
-        metavar="S",
-        help="wait at most this long (vehicle s) for the EKF / arming (default 90)",
-    )
-    p.add_argument(
-        "--takeoff-timeout",
-        type=_positive,
-        default=40.0,
-        metavar="S",
-        help="wait at most this long (vehicle s) for the take-off altitude (default 40)",
-    )
-    p.add_argument(
-        "--signing-key",
-        default=None,
-        metavar="FILE",
-        help="MAVLink 2 signing key file (32 bytes, 64 hex chars or a passphrase); "
-        "signs everything and rejects unsigned messages",
-    )
-    p.add_argument(
-        "--source-system", type=int, default=1, metavar="ID", help="our system id (default 1)"
-    )
-    p.add_argument(
-        "--source-component",
-        type=int,
-        default=191,
-        metavar="ID",
-        help="our component id (default 191, MAV_COMP_ID_ONBOARD_COMPUTER)",
-    )
+    add_link_arguments(p)
     p.add_argument(
         "--target-system",
         type=int,
@@ -252,19 +287,8 @@ def run_fly(args: argparse.Namespace) -> int:
         controller=args.controller,
         horizon=args.horizon,
         vehicle=args.vehicle,
-        dialect=args.dialect,
         telemetry=args.telemetry,
-        telemetry_hz=args.telemetry_hz,
-        stale_s=args.stale_s,
-        link_lost_s=args.link_lost_s,
-        heartbeat_timeout_s=args.heartbeat_timeout,
-        ready_timeout_s=args.ready_timeout,
-        takeoff_timeout_s=args.takeoff_timeout,
-        signing_key=args.signing_key,
-        source_system=args.source_system,
-        source_component=args.source_component,
-        target_system=args.target_system,
-        quiet=args.quiet,
+        **link_options(args),
     )
     try:
         flight = Flight(opts)

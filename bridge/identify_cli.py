@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from .cli import _nonneg, _positive, add_link_arguments, link_options
 from .identify import AXES, UNITS, AxisFit, FitSettings, IdentifyError, UniformData, fit_all
 
 EXIT_OK = 0
@@ -46,26 +47,6 @@ examples:
       --out my-quad.toml
   rti-nmpc fly --connect udpin:127.0.0.1:14550 --scenario circle --vehicle my-quad.toml
 """
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: give a number > 0") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: give a number > 0")
-    return v
-
-
-def _nonneg(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: give a number >= 0") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: give a number >= 0")
-    return v
 
 
 def _unit(text: str) -> float:
@@ -315,31 +296,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         default="local",
         help=f"setpoint frame: LOCAL_NED (default), BODY_NED, BODY_OFFSET_NED ({same})",
     )
-    ex.add_argument("--dialect", choices=("ardupilot", "px4"), default=None, help=same)
     ex.add_argument(
         "--on-exit",
         choices=("land", "loiter"),
         default="land",
         help="after the excitation (or an abort) and a 1 s zero-velocity hold (default land)",
     )
-    ex.add_argument("--telemetry-hz", type=_positive, default=50.0, metavar="HZ", help=same)
-    ex.add_argument(
-        "--stale",
-        dest="stale_s",
-        type=_positive,
-        default=0.25,
-        metavar="S",
-        help="telemetry older than this (vehicle s) aborts the excitation (default 0.25)",
+    add_link_arguments(
+        ex, stale_help="telemetry older than this (vehicle s) aborts the excitation (default 0.25)"
     )
-    ex.add_argument(
-        "--link-lost", dest="link_lost_s", type=_positive, default=5.0, metavar="S", help=same
-    )
-    ex.add_argument("--heartbeat-timeout", type=_positive, default=10.0, metavar="S", help=same)
-    ex.add_argument("--ready-timeout", type=_positive, default=90.0, metavar="S", help=same)
-    ex.add_argument("--takeoff-timeout", type=_positive, default=40.0, metavar="S", help=same)
-    ex.add_argument("--signing-key", default=None, metavar="FILE", help=same)
-    ex.add_argument("--source-system", type=int, default=1, metavar="ID", help=same)
-    ex.add_argument("--source-component", type=int, default=191, metavar="ID", help=same)
     ex.add_argument("--quiet", action="store_true", help="only warnings and errors from the flight")
     p.set_defaults(func=run)
     return p
@@ -495,19 +460,8 @@ def _fly_excitation(
         tlog_path=tlog,
         frame=args.frame,
         on_exit=args.on_exit,
-        dialect=args.dialect,
         telemetry="odometry" if args.telemetry == "odometry" else "position",
-        telemetry_hz=args.telemetry_hz,
-        stale_s=args.stale_s,
-        link_lost_s=args.link_lost_s,
-        heartbeat_timeout_s=args.heartbeat_timeout,
-        ready_timeout_s=args.ready_timeout,
-        takeoff_timeout_s=args.takeoff_timeout,
-        signing_key=args.signing_key,
-        source_system=args.source_system,
-        source_component=args.source_component,
-        target_system=args.target_system,
-        quiet=args.quiet,
+        **link_options(args),
     )
     flight = ExcitationFlight(opts, plan, replace(base, input_scale=scale))
     for n in notes:
