@@ -254,26 +254,12 @@ class ShootingController:
         """Reference at ``t + i dt``, i = 0..N, sliced from a cached grid when ``t`` is on it.
 
         The window's yaw is moved by 2 pi k to the branch of the guess's yaw."""
-        n1 = self.n_stages + 1
-        c = self._cache
-        k = -1
-        if c is not None:
-            kf = (t - float(c.t_s[0])) / self._dt
-            k = round(kf)
-            if abs(kf - k) > 1e-7 or k < 0 or k + n1 > c.t_s.size:
-                k = -1
-        if c is None or k < 0:
-            times = t + self._dt * np.arange(self._cache_len + n1)
-            c = self._cache = self.reference.sample(times)
-            k = 0
-        sl = slice(k, k + n1)
-        state = c.state[sl]
+        k0 = self._cache_index(t)
+        m = 0
         if self.initialized:
-            m = round((float(self.X[0, 3]) - float(state[0, 3])) / TWO_PI)
-            if m:
-                state = state.copy()
-                state[:, 3] += TWO_PI * m
-        return ReferenceSamples(c.t_s[sl], state, c.eta_dot[sl], c.eta_ddot[sl], c.vb_dot[sl])
+            assert self._cache is not None
+            m = round((float(self.X[0, 3]) - float(self._cache.state[k0, 3])) / TWO_PI)
+        return self._window(k0, m)
 
     def _feedforward(self, ref: ReferenceSamples) -> Array:
         """u_ff = F^-1 (v_r_dot - S v_r) of the reference's body velocities (N, 4)."""
