@@ -134,7 +134,6 @@ class ShootingController:
         self._hi_cy = qp.hi[r0 + 1 : r0 + NX * n_ : NX]
         self._idx_x = qp.ix[:, None] + np.arange(NX)
         self._idx_u = qp.iu[:, None] + np.arange(NU)
-        self._idx_u0 = self._idx_u[0]
         self._stage_times = cfg.dt_s * np.arange(n_ + 1)
         # constant parts of the QP
         self._p_diag = np.concatenate(
@@ -146,7 +145,6 @@ class ShootingController:
         qp.lo[qp.row_stab], qp.hi[qp.row_stab] = -INF, INF
         qp.lo[qp.row_slack], qp.hi[qp.row_slack] = 0.0, 0.0
         qp.q[qp.slack] = cfg.slack_penalty
-        self._row_dyn = (qp.row_dyn[:, None] + np.arange(NX)).ravel()
         self._qx_w = np.vstack([np.tile(cfg.q, (n_, 1)), cfg.q_terminal])  # (N+1, 8)
         self._qx2 = -2.0 * self._qx_w
         # dual shift map (x0 <- first dynamics block, dynamics/box blocks one stage earlier)
