@@ -180,7 +180,7 @@ def test_identify_log_of_an_ordinary_flight(tmp_path, capsys):
         "ardupilot",
         sc,
         duration_s=12.0,
-        speedup=6.0,
+        speedup=3.0,
         stub_overrides={"ready_after_s": 1.0},
         fly_overrides={"tlog_path": str(tlog)},
     )
