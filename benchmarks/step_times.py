@@ -19,14 +19,39 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--freeze-gc", action="store_true")
     ap.add_argument("--no-stability", action="store_true")
+    ap.add_argument(
+        "--dead-time",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="also time the arducopter-sitl vehicle with S s of dead time, compensated, against "
+        "the same vehicle without dead time or compensation (same process, interleaved)",
+    )
     args = ap.parse_args()
-    from rti_nmpc import NmpcConfig
+    from rti_nmpc import NmpcConfig, load_vehicle
 
     cfg = NmpcConfig(stability_constraint=not args.no_stability)
+    runs: list[tuple[str, dict]] = [("", {})]
+    if args.dead_time > 0:
+        veh = load_vehicle("arducopter-sitl")
+        runs = [
+            ("no dead time", {"vehicle": veh, "config": cfg.with_(dead_time="off")}),
+            (
+                f"dead time {args.dead_time:g} s, compensated",
+                {
+                    "vehicle": veh,
+                    "config": cfg.with_(dead_time=args.dead_time),
+                    "plant_delay_s": args.dead_time,
+                },
+            ),
+        ]
     print(f"{'N':>3} {'phase':>12} {'median':>8} {'p90':>8} {'p99':>8} {'max':>8}   (ms)")
-    for n in (int(v) for v in args.horizons.split(",")):
-        run = run_timing(n, args.steps, cfg, freeze_gc=args.freeze_gc)
+    for n, (label, kw) in ((int(v), r) for v in args.horizons.split(",") for r in runs):
+        kw = {"config": cfg, **kw}
+        run = run_timing(n, args.steps, freeze_gc=args.freeze_gc, **kw)
         s = run.summary()
+        if label:
+            print(f"{'':>3} {label}")
         for phase in ("preparation_ms", "feedback_ms", "total_ms"):
             st = s[phase]
             assert isinstance(st, dict)

@@ -2,10 +2,12 @@
 
 Controller core (pure numpy/scipy/osqp). Every controller has the same contract:
 ``step(x, t) -> StepResult`` with ``x`` the state ``[x, y, z, psi, u, v, w, r]``
-(inertial position m, z up; yaw rad; body velocities m/s; yaw rate rad/s) and ``t`` s.
+(inertial position m, z up; yaw rad; body velocities m/s; yaw rate rad/s) measured at ``t`` s,
+and the returned command sent at ``t`` (the vehicle's dead time is compensated inside).
 """
 
-from .config import NmpcConfig, OsqpSettings
+from .config import WEIGHT_PROFILES, NmpcConfig, OsqpSettings, weight_profile
+from .deadtime import DeadTime
 from .errors import ConfigError, FileFormatError, PathError, RtiNmpcError
 from .lbsc import LbscController
 from .obstacle import Obstacle, ObstacleCost
@@ -16,7 +18,9 @@ from .sqp import SqpController
 from .vehicle import Vehicle, load_vehicle
 
 __all__ = [
+    "WEIGHT_PROFILES",
     "ConfigError",
+    "DeadTime",
     "Fallback",
     "FileFormatError",
     "LbscController",
@@ -36,6 +40,7 @@ __all__ = [
     "Timing",
     "Vehicle",
     "load_vehicle",
+    "weight_profile",
     "wrap_angle",
 ]
 __version__ = "0.1.0"

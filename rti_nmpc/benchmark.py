@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import NmpcConfig
+from .deadtime import DeadTime
 from .model import rk4_step
 from .paths import Circle
 from .reference import Reference, wrap_angle
@@ -93,6 +94,7 @@ def run_timing(
     x0: Array | None = None,
     freeze_gc: bool = False,
     on_step: Callable[[RtiController, Array, float, StepResult], None] | None = None,
+    plant_delay_s: float = 0.0,
 ) -> TimingRun:
     """Closed loop of ``steps`` samples at horizon ``horizon``; the plant is the nominal model
     (RK4, 10 substeps). The controller is initialized (first guess, OSQP setup) before the
@@ -101,7 +103,8 @@ def run_timing(
 
     The tracking cost is ``sum_k |x_k - x_r(t_k)|_Q^2 + |u_k|_R^2`` (yaw error wrapped).
     ``on_step(controller, x, t, result)`` is called after each feedback (outside the timed phases),
-    e.g. to solve the same QP with another back-end."""
+    e.g. to solve the same QP with another back-end. ``plant_delay_s``: the plant's dead time
+    (every axis); the controller compensates what ``config.dead_time`` says."""
     veh = vehicle if vehicle is not None else Vehicle.m100()
     ref = reference if reference is not None else Reference(Circle.paper(), math.pi / 20)
     cfg = (config if config is not None else NmpcConfig()).with_(horizon=horizon)
@@ -119,6 +122,7 @@ def run_timing(
     q, r = cfg.q, cfg.r
     dt = cfg.dt_s
     ref_states = ref.sample(dt * np.arange(steps)).state
+    plant = DeadTime(veh, plant_delay_s, dt) if plant_delay_s > 0 else None
     gc_was_enabled = gc.isenabled()
     if freeze_gc:
         gc.collect()
@@ -140,7 +144,11 @@ def run_timing(
             umax = max(umax, float(np.abs(res.u0).max()))
             if on_step is not None:
                 on_step(ctrl, x, t, res)
-            x = rk4_step(veh, x, res.u0, dt, 10)
+            if plant is None:
+                x = rk4_step(veh, x, res.u0, dt, 10)
+            else:  # the model over [t, t + dt] with the delayed commands (RK4, dt / 5 steps)
+                plant.record(res.u0, t)
+                x = plant.advance(x, t, dt)
             ctrl.prepare(t + dt)
     finally:
         if freeze_gc:

@@ -17,6 +17,33 @@ InfeasiblePolicy = Literal["soften", "fallback", "drop"]
 InputCostAbout = Literal["zero", "reference"]
 RowEvaluation = Literal["predicted", "measured"]
 Kernels = Literal["auto", "numba", "numpy"]
+DeadTimeSetting = float | Literal["auto", "off"]
+
+
+#: the paper's weights (SPEC section 4): Q on [x, y, z, psi, u, v, w, r] and R
+PAPER_Q_DIAG = (1e3, 1e3, 1e3, 10.0, 10.0, 10.0, 10.0, 10.0)
+PAPER_R_DIAG = (1.0, 1.0, 1.0, 1.0)
+
+#: Named weight profiles (``[controller] profile`` in a scenario, ``fly --profile``).
+#:
+#: ``paper``: SPEC section 4, for the paper's scenarios (no dead time).
+#: ``autopilot``: for real velocity-command autopilots, which answer after a dead time that is
+#: only known to a few tens of ms: R = 10 I lowers the loop's gain so that a dead time 50 %
+#: off the model's does not excite a saturated limit cycle (circle, ArduCopter-like vehicle,
+#: model 0.3 s, plant 0.15 / 0.45 s: tail RMSE 0.027 / 0.049 m at 95-99 % saturation with
+#: R = I, 0.0026 / 0.0011 m at 2.5-3.5 % with R = 10 I), at the price of a slightly slower
+#: convergence (2.1 s against 2.0 s) when the dead time is exact. See the README.
+WEIGHT_PROFILES: dict[str, dict[str, tuple[float, ...]]] = {
+    "paper": {"q_diag": PAPER_Q_DIAG, "r_diag": PAPER_R_DIAG},
+    "autopilot": {"q_diag": PAPER_Q_DIAG, "r_diag": (10.0, 10.0, 10.0, 10.0)},
+}
+
+
+def weight_profile(name: str) -> dict[str, tuple[float, ...]]:
+    """The weights of profile ``name`` (see :data:`WEIGHT_PROFILES`)."""
+    if name not in WEIGHT_PROFILES:
+        raise ConfigError("profile", name, f"use one of: {', '.join(WEIGHT_PROFILES)}")
+    return dict(WEIGHT_PROFILES[name])
 
 
 def _diag(name: str, value: Sequence[float], n: int, strictly_positive: bool) -> tuple[float, ...]:
@@ -155,6 +182,11 @@ class NmpcConfig:
         obstacles: obstacle list (centres and safety radii r_s).
         obstacle_weight, obstacle_steepness_per_m, obstacle_form: lambda, k, form.
         model_substeps: RK4 steps per sample in the prediction model.
+        dead_time: dead-time compensation (see :mod:`rti_nmpc.deadtime`): ``"auto"`` uses
+            the prediction model's ``Vehicle.delay_s`` (per axis), ``"off"`` none, a number
+            of seconds that delay on every axis. With a dead time the measured state is
+            predicted over it with the commands in flight, and the problem (QP, stability
+            row, fallback) is posed at that predicted state and the time it refers to.
         kernels: hot-path implementation: ``"numba"`` (compiled, needs the ``fast`` extra),
             ``"numpy"`` (vectorized numpy), ``"auto"`` (numba when installed). Same numbers.
         osqp: solver settings.
@@ -162,8 +194,8 @@ class NmpcConfig:
 
     horizon: int = 7
     dt_s: float = 0.1
-    q_diag: tuple[float, ...] = (1e3, 1e3, 1e3, 10.0, 10.0, 10.0, 10.0, 10.0)
-    r_diag: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+    q_diag: tuple[float, ...] = PAPER_Q_DIAG
+    r_diag: tuple[float, ...] = PAPER_R_DIAG
     terminal_q_diag: tuple[float, ...] | None = None
     input_cost_about: InputCostAbout = "zero"
     u_max: float = 1.0
@@ -179,6 +211,7 @@ class NmpcConfig:
     obstacle_steepness_per_m: float = 5.0
     obstacle_form: ObstacleForm = "logistic"
     model_substeps: int = 1
+    dead_time: DeadTimeSetting = "auto"
     kernels: Kernels = "auto"
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
@@ -216,6 +249,16 @@ class NmpcConfig:
         object.__setattr__(self, "obstacles", obstacles_from_list(self.obstacles))
         if not isinstance(self.model_substeps, int) or not 1 <= self.model_substeps <= 20:
             raise ConfigError("model_substeps", self.model_substeps, "give a whole number in 1..20")
+        if isinstance(self.dead_time, str):
+            if self.dead_time not in ("auto", "off"):
+                raise ConfigError(
+                    "dead_time", self.dead_time, "use 'auto', 'off' or a number of seconds >= 0"
+                )
+        else:
+            v = _positive("dead_time", self.dead_time, allow_zero=True)
+            if v > 5.0:
+                raise ConfigError("dead_time", v, "a dead time over 5 s is not supported")
+            object.__setattr__(self, "dead_time", v)
         if self.kernels not in ("auto", "numba", "numpy"):
             raise ConfigError("kernels", self.kernels, "use 'auto', 'numba' or 'numpy'")
         if self.kernels == "numba":

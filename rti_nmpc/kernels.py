@@ -31,6 +31,10 @@ def _jit(fn: Any) -> Any:
     return fn
 
 
+#: decorator for a kernel of another core module: compiled when numba is installed
+jit_kernel = _jit
+
+
 @_jit
 def linearize_into(
     x_guess,

@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from . import lyapunov
 from .config import NmpcConfig
+from .deadtime import DeadTime, resolve_delays
 from .reference import Reference, ReferenceSamples
 from .result import Fallback, StabilityInfo, Status, StepResult, Timing
 from .vehicle import Vehicle
@@ -38,6 +39,9 @@ class LbscController:
         self._cache: ReferenceSamples | None = None
         self.saturated_steps = 0
         self.steps = 0
+        self.dead_time = DeadTime(
+            vehicle, resolve_delays(self.config.dead_time, vehicle), self.config.dt_s
+        )
 
     def _sample(self, t: float) -> tuple[ReferenceSamples, int]:
         """The reference at ``t``: a row of a cached grid when ``t`` is on it (the yaw branch
@@ -53,15 +57,33 @@ class LbscController:
         return self._cache, 0
 
     def reset(self) -> None:
-        """Forget the cached reference and the counters."""
+        """Forget the cached reference, the counters and the commands in flight."""
         self._cache = None
+        self.dead_time.reset()
         self.saturated_steps = self.steps = 0
 
+    def note_sent(self, u: Array, t: float) -> None:
+        """Tell the controller that ``u`` (4,), not its own command, was sent at ``t`` (s)."""
+        self.dead_time.record(np.asarray(u, dtype=float), t)
+
     def step(self, x: Array, t: float) -> StepResult:
-        """Saturated h(x) at the measured state ``x`` (8,) and time ``t`` (s)."""
+        """Saturated h(x) at the measured state ``x`` (8,) and time ``t`` (s).
+
+        With a dead time ``D`` (``config.dead_time``), h is evaluated at the state predicted
+        to ``t + D`` with the commands in flight and the reference at ``t + D``."""
         t0 = time.perf_counter()
-        cfg = self.config
         xa = np.asarray(x, dtype=float)
+        if not self.dead_time.active:
+            return self._step_at(xa, t, t0)
+        valid = xa.shape == (8,) and bool(np.all(np.isfinite(xa)))
+        xp = self.dead_time.predict(xa, t) if valid else xa
+        res = self._step_at(xp, t + self.dead_time.shift_s, t0)
+        self.dead_time.record(res.u0, t)
+        return res
+
+    def _step_at(self, xa: Array, t: float, t0: float) -> StepResult:
+        """:meth:`step` at the (predicted) state ``xa`` and the reference time ``t``."""
+        cfg = self.config
         if xa.shape != (8,) or not np.all(np.isfinite(xa)):
             dt = time.perf_counter() - t0
             stab = StabilityInfo(False, False, False, False, False, math.nan, math.nan, math.nan)

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from . import kernels, lyapunov
 from .config import NmpcConfig
+from .deadtime import DeadTime, resolve_delays
 from .model import NU, NX, StructuredRk4, rk4, rk4_with_jacobians
 from .qp import INF, QpSolution, ShootingQp
 from .reference import Reference, ReferenceSamples
@@ -171,6 +172,29 @@ class ShootingController:
         self._a_hat_l = [0.0, 0.0, 0.0, 0.0]
         self._u0_hat_l = [0.0, 0.0, 0.0, 0.0]
         self._cache_len = 256
+        # dead-time compensation: problems are posed at t + shift_s (rti_nmpc.deadtime)
+        self.dead_time = DeadTime(vehicle, resolve_delays(cfg.dead_time, vehicle), cfg.dt_s, n_)
+        self._shift_s = self.dead_time.shift_s
+        if self._jit and self.dead_time.active:
+            self.dead_time.warm_up()
+
+    # -- dead time -------------------------------------------------------------------------
+    def note_sent(self, u: Array, t: float) -> None:
+        """Tell the controller that ``u`` (4,), not its own command, was sent at ``t`` (s), e.g.
+        a zero-velocity hold: the dead-time prediction then flies the commands really in flight."""
+        self.dead_time.record(np.asarray(u, dtype=float), t)
+
+    def _predict_measured(self, x: Array, t: float) -> Array:
+        """The measured state ``x`` at ``t`` predicted to ``t + shift_s`` (``x`` itself when
+        there is no dead time or ``x`` is not a valid state: the solve then reports it)."""
+        if not self.dead_time.active or x.shape != (NX,) or not math.isfinite(float(x.sum())):
+            return x
+        return self.dead_time.predict(x, t)
+
+    def _record_sent(self, res: StepResult, t: float) -> None:
+        """Remember ``res.u0`` as sent at ``t`` with the plan it starts."""
+        if self.dead_time.active:
+            self.dead_time.record(res.u0, t, res.u_pred)
 
     # -- views into the QP vectors (stage-major layout, 12 entries a stage) --------------------
     def _stage_view(self, vec: Array) -> Array:
@@ -182,7 +206,13 @@ class ShootingController:
 
     # -- guess management --------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget the guess and the warm start (the next step re-initializes)."""
+        """Forget the guess, the warm start and the history of sent commands (the next step
+        re-initializes and assumes the vehicle was holding)."""
+        self.dead_time.reset()
+        self._reset_guess()
+
+    def _reset_guess(self) -> None:
+        """Forget the guess and the warm start (not the commands in flight)."""
         self.initialized = False
         self.y = None
         self._t_solution = math.nan
@@ -539,7 +569,7 @@ class ShootingController:
 
     def _invalid(self, t: float, prep_s: float, t_start: float) -> StepResult:
         """Result for a non-finite or ill-shaped measurement: hold (zero input)."""
-        self.reset()
+        self._reset_guess()
         u0 = np.zeros(NU)
         fb_s = time.perf_counter() - t_start
         stab = StabilityInfo(

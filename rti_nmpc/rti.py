@@ -47,12 +47,15 @@ class RtiController(ShootingController):
         LBSC law), fill the QP and run OSQP's one-time setup now, outside the control loop.
 
         Optional: without it the first :meth:`feedback` does this work. Returns the seconds
-        it took."""
+        it took. With a dead time, the vehicle is assumed to have been holding (zero
+        commands) before ``t``."""
         t0 = time.perf_counter()
         xa = np.asarray(x, dtype=float)
         if xa.shape != (8,) or not np.all(np.isfinite(xa)):
             raise MeasurementError(f"initialize: x must be 8 finite numbers, got {x!r}")
         self.reset()
+        xa = self._predict_measured(xa, t)
+        t = t + self._shift_s
         self._rollout_guess(xa, self.reference.sample(t + self._stage_times, psi_hint=float(xa[3])))
         self._t_solution = t
         self._ref = self._sample_reference(t)
@@ -64,15 +67,17 @@ class RtiController(ShootingController):
         return time.perf_counter() - t0
 
     def prepare(self, t: float) -> None:
-        """Preparation phase for the feedback at time ``t`` (s): shift, sample, linearize."""
+        """Preparation phase for the feedback at time ``t`` (s, the measurement's time): shift,
+        sample, linearize. With a dead time ``D`` the problem is prepared for ``t + D``."""
         t0 = time.perf_counter()
+        t = t + self._shift_s
         if not self.initialized:
             self._prepared_t = None  # nothing to linearize along yet: done in feedback
             self._prep_s = 0.0
             return
         k = round((t - self._t_solution) / self._dt) if math.isfinite(self._t_solution) else 0
         if k < 0 or k > self.n_stages:
-            self.reset()
+            self._reset_guess()
             self._prepared_t = None
             self._prep_s = 0.0
             return
@@ -272,13 +277,34 @@ class RtiController(ShootingController):
         return self._finish(xb.copy(), t, ref, out, prep_s, t_start, iters, 1)
 
     def feedback(self, x: Array, t: float | None = None) -> StepResult:
-        """Feedback phase: solve for the measured state ``x`` (8,) and return ``u_0``.
+        """Feedback phase: solve for the measured state ``x`` (8,) taken at ``t`` (s) and
+        return ``u_0``, the command to send now.
 
         ``t`` defaults to the time of the last :meth:`prepare`; if the controller was not
         prepared (first step, after a reset) preparation happens here and is counted in
-        the feedback time.
+        the feedback time. With a dead time ``D`` (``config.dead_time``), ``x`` is first
+        predicted to ``t + D`` with the commands in flight (:mod:`rti_nmpc.deadtime`) and the
+        problem, its stability row (1d) and the fallback are posed there; the result's
+        ``t_s`` and ``x_pred`` refer to ``t + D``. The guarantee of (1d) is then a statement
+        about the predicted state under the nominal model.
         """
         t_start = time.perf_counter()
+        if not self.dead_time.active:
+            return self._feedback_at(x, t, t_start)
+        tm = t
+        if tm is None:
+            tm = (self._prepared_t if self._prepared_t is not None else self._t_solution) - (
+                self._shift_s
+            )
+            tm = tm if math.isfinite(tm) else 0.0
+        xa = np.asarray(x, dtype=float)
+        res = self._feedback_at(self._predict_measured(xa, tm), tm + self._shift_s, t_start)
+        self._record_sent(res, tm)
+        return res
+
+    def _feedback_at(self, x: Array, t: float | None, t_start: float) -> StepResult:
+        """:meth:`feedback` for the problem at time ``t`` (the measurement's time plus the
+        dead time) and the (predicted) state ``x``."""
         tt = self._prepared_t if t is None else t
         if tt is None:
             tt = self._t_solution if math.isfinite(self._t_solution) else 0.0
@@ -318,6 +344,6 @@ class RtiController(ShootingController):
 
     def step(self, x: Array, t: float) -> StepResult:
         """Prepare (if not yet prepared for ``t``) and feed back the measured state ``x``."""
-        if self._prepared_t is None or not self._same_time(self._prepared_t, t):
+        if self._prepared_t is None or not self._same_time(self._prepared_t, t + self._shift_s):
             self.prepare(t)
         return self.feedback(x, t)

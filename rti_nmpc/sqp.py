@@ -77,9 +77,20 @@ class SqpController(ShootingController):
         return j + nu * (float(np.abs(defects).sum()) + float(np.abs(self.X[0] - x).sum()))
 
     def step(self, x: Array, t: float) -> StepResult:
-        """Solve P(x(t)) to convergence at the measured state ``x`` (8,) and time ``t`` (s)."""
+        """Solve P(x(t)) to convergence at the measured state ``x`` (8,) and time ``t`` (s).
+
+        With a dead time ``D`` the problem is P(x_hat(t + D)), the measurement predicted over
+        the commands in flight (as for :class:`~rti_nmpc.rti.RtiController`)."""
         t_start = time.perf_counter()
         xa = np.asarray(x, dtype=float)
+        if not self.dead_time.active:
+            return self._step_at(xa, t, t_start)
+        res = self._step_at(self._predict_measured(xa, t), t + self._shift_s, t_start)
+        self._record_sent(res, t)
+        return res
+
+    def _step_at(self, xa: Array, t: float, t_start: float) -> StepResult:
+        """:meth:`step` for the (predicted) state ``xa`` and the problem's time ``t``."""
         if xa.shape != (8,) or not np.all(np.isfinite(xa)):
             return self._invalid(t, 0.0, t_start)
         xa = self._align_yaw(xa)

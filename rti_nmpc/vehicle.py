@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,27 @@ def _four_positive(name: str, values: Sequence[float]) -> tuple[float, float, fl
     return (arr[0], arr[1], arr[2], arr[3])
 
 
+def _four_delays(value: object) -> tuple[float, float, float, float]:
+    """``delay_s`` as four seconds >= 0 (one number is broadcast to the four axes)."""
+    if isinstance(value, bool):
+        raise ConfigError("delay_s", value, "give seconds >= 0: one number or four (u, v, w, r)")
+    if isinstance(value, (int, float)):
+        vals = [float(value)] * 4
+    else:
+        try:
+            vals = [float(v) for v in value]  # type: ignore[attr-defined]
+        except (TypeError, ValueError):
+            raise ConfigError(
+                "delay_s", value, "give seconds >= 0: one number or four (u, v, w, r)"
+            ) from None
+        if len(vals) != 4:
+            raise ConfigError("delay_s", value, "give one number or exactly four (u, v, w, r)")
+    for axis, v in zip(AXES, vals, strict=True):
+        if not math.isfinite(v) or v < 0.0 or v > 5.0:
+            raise ConfigError(f"delay_s[{axis}]", v, "must be a finite number of seconds in [0, 5]")
+    return (vals[0], vals[1], vals[2], vals[3])
+
+
 @dataclass(frozen=True)
 class Vehicle:
     """First-order velocity-command model of a multirotor (SPEC section 1).
@@ -50,7 +71,9 @@ class Vehicle:
         tau_s: time constant tau per axis, seconds.
         input_scale: physical setpoint per unit of normalized input, used only at the
             MAVLink boundary ([m/s, m/s, m/s, rad/s] per unit).
-        delay_s: identified pure input delay, seconds (informational; the model has none).
+        delay_s: pure input delay (dead time) per axis (u, v, w, r), seconds: a setpoint sent
+            at ``t`` starts to act at ``t + delay_s[i]``. A file may give one number for all
+            axes; it is stored as four. The controllers compensate it (``NmpcConfig.dead_time``).
         description: free text (provenance of the numbers).
     """
 
@@ -58,7 +81,7 @@ class Vehicle:
     gain: tuple[float, float, float, float] = (1.683, 1.420, 1.068, 1.025)
     tau_s: tuple[float, float, float, float] = (1.137, 0.901, 0.436, 0.303)
     input_scale: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
-    delay_s: float = 0.0
+    delay_s: float | tuple[float, float, float, float] = 0.0
     description: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
@@ -67,8 +90,19 @@ class Vehicle:
         object.__setattr__(self, "input_scale", _four_positive("input_scale", self.input_scale))
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError("name", self.name, "give a non-empty string")
-        if not math.isfinite(self.delay_s) or self.delay_s < 0.0:
-            raise ConfigError("delay_s", self.delay_s, "must be a finite number >= 0")
+        object.__setattr__(self, "delay_s", _four_delays(self.delay_s))
+
+    @property
+    def delays(self) -> tuple[float, float, float, float]:
+        """Dead time per axis (u, v, w, r), s (``delay_s`` as a typed 4-tuple)."""
+        d = self.delay_s
+        assert isinstance(d, tuple)
+        return d
+
+    @property
+    def max_delay_s(self) -> float:
+        """The largest dead time over the axes, s."""
+        return max(self.delays)
 
     # -- model matrices (diagonals) -------------------------------------------------------
     @property
@@ -85,7 +119,11 @@ class Vehicle:
         """Copy with every gain multiplied by ``factor`` (scalar or per axis), e.g. 1.3."""
         f = np.broadcast_to(np.asarray(factor, dtype=float), (4,))
         g = tuple(float(k * e) for k, e in zip(self.gain, f, strict=True))
-        return Vehicle(self.name, g, self.tau_s, self.input_scale, self.delay_s, self.description)  # type: ignore[arg-type]
+        return replace(self, gain=(g[0], g[1], g[2], g[3]))
+
+    def with_delay(self, delay_s: float | Sequence[float]) -> Vehicle:
+        """Copy with another dead time (one number or four, s)."""
+        return replace(self, delay_s=_four_delays(delay_s))
 
     # -- constructors ---------------------------------------------------------------------
     @classmethod
@@ -126,7 +164,8 @@ class Vehicle:
             f"gain = {arr(self.gain)}",
             f"tau_s = {arr(self.tau_s)}",
             f"input_scale = {arr(self.input_scale)}",
-            f"delay_s = {self.delay_s!r}",
+            "delay_s = "
+            + (repr(self.delays[0]) if len(set(self.delays)) == 1 else arr(self.delays)),
         ]
         if self.description:
             desc = self.description.replace("\\", "\\\\").replace('"', '\\"')

@@ -92,6 +92,36 @@ def _add_overrides(p: argparse.ArgumentParser) -> None:
         help="plant gain factor on every K (1.3 = the paper's 30 %% error)",
     )
     g.add_argument("--seed", type=int, metavar="K", help="measurement-noise seed")
+    g.add_argument(
+        "--dead-time",
+        type=_dead_time,
+        metavar="auto|off|S",
+        help="controller's dead-time compensation: auto (the vehicle's delay_s), off, or seconds",
+    )
+    g.add_argument(
+        "--plant-delay",
+        type=float,
+        metavar="S",
+        help="plant dead time, s (default: the plant vehicle's delay_s)",
+    )
+    g.add_argument(
+        "--profile",
+        choices=("paper", "autopilot"),
+        help="weight profile: paper (SPEC 4) or autopilot (R = 10 I, for dead time)",
+    )
+
+
+def _dead_time(text: str) -> float | str:
+    """argparse type of ``--dead-time``: auto, off or seconds >= 0."""
+    if text in ("auto", "off"):
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: use auto, off or seconds >= 0") from None
+    if not (v >= 0 and v <= 5):
+        raise argparse.ArgumentTypeError(f"{text!r}: use auto, off or seconds in [0, 5]")
+    return v
 
 
 def _load(args: argparse.Namespace) -> Any:
@@ -107,6 +137,9 @@ def _load(args: argparse.Namespace) -> Any:
         duration_s=getattr(args, "duration", None),
         gain_error=getattr(args, "gain_error", None),
         seed=getattr(args, "seed", None),
+        dead_time=getattr(args, "dead_time", None),
+        plant_delay_s=getattr(args, "plant_delay", None),
+        profile=getattr(args, "profile", None),
     )
 
 

@@ -79,6 +79,19 @@ COMPARISON_SETS: dict[str, list[Variant]] = {
         Variant("v_t=0.6 with obstacle cost", {"v_t": 0.6, "obstacle_cost": True}),
         Variant("v_t=0.6 without obstacle cost", {"v_t": 0.6, "obstacle_cost": False}),
     ],
+    "circle-arducopter": [
+        Variant("NMPC, dead time compensated", {"controller": "nmpc"}),
+        Variant("NMPC, compensation off", {"controller": "nmpc", "dead_time": "off"}),
+        Variant("NMPC, plant 0.15 s (model 0.3 s)", {"plant_delay_s": 0.15}),
+        Variant("NMPC, plant 0.45 s (model 0.3 s)", {"plant_delay_s": 0.45}),
+        Variant("LBSC, dead time compensated", {"controller": "lbsc"}),
+        Variant("LBSC, compensation off", {"controller": "lbsc", "dead_time": "off"}),
+    ],
+    "lemniscate-arducopter": [
+        Variant("NMPC, dead time compensated", {"controller": "nmpc"}),
+        Variant("NMPC, compensation off", {"controller": "nmpc", "dead_time": "off"}),
+        Variant("LBSC, dead time compensated", {"controller": "lbsc"}),
+    ],
 }
 DEFAULT_SET = [Variant("scenario controller", {}), Variant("LBSC", {"controller": "lbsc"})]
 

@@ -158,8 +158,10 @@ class PlantConfig:
         noise_std: measurement-noise standard deviation per state (scalar or 8 values,
             in the state's units); 0 disables noise.
         seed: seed of the noise generator.
-        delay_s: computation delay d >= 0, s (the command computed at ``t_k`` acts from
-            ``t_k + d``).
+        delay_s: dead time of the plant's inputs, s: one number or four (u, v, w, r); the
+            command computed at ``t_k`` acts on axis ``i`` from ``t_k + d_i`` (an autopilot's
+            dead time plus any computation delay). None (the default): the plant vehicle's
+            own ``delay_s``.
         substeps: RK4 steps per sample period (>= 1).
     """
 
@@ -168,7 +170,7 @@ class PlantConfig:
     gusts: tuple[Gust, ...] = ()
     noise_std: float | tuple[float, ...] = 0.0
     seed: int = 0
-    delay_s: float = 0.0
+    delay_s: float | tuple[float, ...] | None = None
     substeps: int = 10
 
     def __post_init__(self) -> None:
@@ -185,7 +187,9 @@ class PlantConfig:
         object.__setattr__(self, "noise_std", ns[0] if len(set(ns)) == 1 else ns)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError("seed", self.seed, "give a whole number >= 0")
-        object.__setattr__(self, "delay_s", _finite("plant.delay_s", self.delay_s, nonneg=True))
+        if self.delay_s is not None:
+            ds = _per_axis("plant.delay_s", self.delay_s, 4, positive=False)
+            object.__setattr__(self, "delay_s", ds[0] if len(set(ds)) == 1 else ds)
         if (
             isinstance(self.substeps, bool)
             or not isinstance(self.substeps, int)
@@ -197,6 +201,14 @@ class PlantConfig:
     def true_vehicle(self) -> Vehicle:
         """The vehicle the plant actually flies (gains times ``gain_error``)."""
         return self.vehicle.with_gain_error(self.gain_error)
+
+    @property
+    def delays(self) -> tuple[float, float, float, float]:
+        """Dead time per axis (u, v, w, r), s: ``delay_s`` or the vehicle's."""
+        if self.delay_s is None:
+            return self.vehicle.delays
+        d = np.broadcast_to(np.asarray(self.delay_s, dtype=float), (4,))
+        return (float(d[0]), float(d[1]), float(d[2]), float(d[3]))
 
     @property
     def noise_vector(self) -> Array:
@@ -216,7 +228,7 @@ class PlantConfig:
             "gusts": [g.to_mapping() for g in self.gusts],
             "noise": list(self.noise_std) if isinstance(self.noise_std, tuple) else self.noise_std,
             "seed": self.seed,
-            "delay_s": self.delay_s,
+            "delay_s": self.delays[0] if len(set(self.delays)) == 1 else list(self.delays),
             "substeps": self.substeps,
         }
 
@@ -248,6 +260,7 @@ class Plant:
         self._s = tv.s_diag
         self._f = tv.f_diag
         self._noise = self.config.noise_vector
+        self._delays = self.config.delays
         self._gusts = self.config.gusts
         self._edges = sorted({e for g in self._gusts for e in (g.t_start_s, g.t_end_s)})
         self._t0 = float(t0_s)
@@ -266,8 +279,8 @@ class Plant:
         self._x = x
         self.t = self._t0 if t0_s is None else float(t0_s)
         self._rng = np.random.default_rng(self.config.seed)
-        # (time the command takes effect, command); the first entry is the held input
-        self._queue: deque[tuple[float, Array]] = deque()
+        # per axis: (time the command takes effect on that axis, value), in time order
+        self._queues: tuple[deque[tuple[float, float]], ...] = tuple(deque() for _ in range(4))
         self._u_active = np.zeros(4)
         return self.measure()
 
@@ -336,28 +349,35 @@ class Plant:
             )
         while self.t < t_end - 1e-12:
             seg_end = t_end
-            if self._queue and self._queue[0][0] < t_end - 1e-12:
-                seg_end = max(self._queue[0][0], self.t)
+            for q in self._queues:
+                if q and q[0][0] < seg_end - 1e-12:
+                    seg_end = max(q[0][0], self.t)
             self._integrate(self.t, seg_end, self._u_active)
             self.t = seg_end
-            while self._queue and self._queue[0][0] <= self.t + 1e-12:
-                self._u_active = self._queue.popleft()[1]
+            self._activate()
         self.t = t_end
-        while self._queue and self._queue[0][0] <= self.t + 1e-12:
-            self._u_active = self._queue.popleft()[1]
+        self._activate()
+
+    def _activate(self) -> None:
+        """Make the queued commands due at the current time act (per axis)."""
+        for i, q in enumerate(self._queues):
+            while q and q[0][0] <= self.t + 1e-12:
+                self._u_active[i] = q.popleft()[1]
 
     def command(self, u: Sequence[float] | Array, t: float) -> None:
-        """Queue the command computed from the sample at ``t``; it acts from ``t + delay_s``."""
+        """Queue the command computed from the sample at ``t``; axis ``i`` feels it from
+        ``t + delays[i]``."""
         ua = np.asarray(u, dtype=float).copy()
         if ua.shape != (4,) or not np.all(np.isfinite(ua)):
             raise ValueError(f"command must be 4 finite numbers, got {u!r}")
-        t_eff = float(t) + self.config.delay_s
-        while self._queue and self._queue[-1][0] >= t_eff:
-            self._queue.pop()  # a newer command supersedes one that has not acted yet
-        if t_eff <= self.t + 1e-12:
-            self._u_active = ua
-        else:
-            self._queue.append((t_eff, ua))
+        for i, (q, d) in enumerate(zip(self._queues, self._delays, strict=True)):
+            t_eff = float(t) + d
+            while q and q[-1][0] >= t_eff:
+                q.pop()  # a newer command supersedes one that has not acted yet
+            if t_eff <= self.t + 1e-12:
+                self._u_active[i] = ua[i]
+            else:
+                q.append((t_eff, float(ua[i])))
 
     def step(self, u: Sequence[float] | Array, t: float, dt_s: float | None = None) -> Array:
         """Apply ``u`` computed from the sample at ``t`` and return the measurement at ``t + dt``.

@@ -26,7 +26,7 @@ anywhere is an error naming the key and the allowed ones)::
     gain_error = 1.3           # or per axis [Ku, Kv, Kw, Kr] factors
     noise = 0.0                # std per state: a number or 8 numbers
     seed = 0                   # noise seed
-    delay_s = 0.0              # computation delay
+    delay_s = 0.0              # dead time, s (one or 4 numbers; default: the vehicle's delay_s)
     substeps = 10              # RK4 steps per sample
 
     [[plant.gusts]]            # any number of (F1) windows
@@ -43,6 +43,8 @@ anywhere is an error naming the key and the allowed ones)::
     kind = "nmpc"              # nmpc (RTI) | sqp (iterated to convergence) | lbsc
     vehicle = "m100"           # the controller's model (nominal)
     horizon = 7                # ... and any other rti_nmpc.NmpcConfig field
+    profile = "paper"          # weights: paper (SPEC 4) | autopilot (R = 10 I, dead time)
+    dead_time = "auto"         # auto (the vehicle's delay_s) | off | seconds
     sqp_max_iterations = 50    # sqp only
     sqp_tol = 1e-9             # sqp only
 """
@@ -58,6 +60,7 @@ from typing import Any
 import numpy as np
 
 from rti_nmpc import (
+    WEIGHT_PROFILES,
     ConfigError,
     FileFormatError,
     NmpcConfig,
@@ -65,6 +68,7 @@ from rti_nmpc import (
     Reference,
     Vehicle,
     load_vehicle,
+    weight_profile,
 )
 from rti_nmpc.errors import RtiNmpcError
 from rti_nmpc.paths import PATH_KINDS, path_from_mapping
@@ -83,7 +87,7 @@ _INITIAL_KEYS = ("state", "position_m", "yaw_rad")
 _PLANT_KEYS = ("vehicle", "gain_error", "noise", "seed", "delay_s", "substeps", "gusts")
 _GUST_KEYS = ("axis", "t_start_s", "duration_s", "v_max_m_s")
 _OBSTACLE_KEYS = ("center_m", "radius_m")
-_CTRL_EXTRA = ("kind", "vehicle", "sqp_max_iterations", "sqp_tol")
+_CTRL_EXTRA = ("kind", "vehicle", "sqp_max_iterations", "sqp_tol", "profile")
 _CTRL_FORBIDDEN = {
     "dt_s": "set the sample period as [scenario] dt_s",
     "obstacles": "give obstacles as [[obstacles]] tables",
@@ -224,10 +228,21 @@ class Scenario:
         gain_error: float | None = None,
         seed: int | None = None,
         name: str | None = None,
+        dead_time: float | str | None = None,
+        plant_delay_s: float | tuple[float, ...] | None = None,
+        profile: str | None = None,
     ) -> Scenario:
-        """Copy with command-line style overrides applied (None: keep the file's value)."""
+        """Copy with command-line style overrides applied (None: keep the file's value).
+
+        ``dead_time`` is the controller's compensation (``"auto"``, ``"off"`` or seconds),
+        ``plant_delay_s`` the plant's dead time (one number or four), ``profile`` a weight
+        profile of :data:`rti_nmpc.WEIGHT_PROFILES` (replaces Q and R)."""
         sc = self
         ncfg: dict[str, Any] = {}
+        if profile is not None:
+            ncfg.update(weight_profile(profile))
+        if dead_time is not None:
+            ncfg["dead_time"] = dead_time
         if horizon is not None:
             ncfg["horizon"] = horizon
         if stability_constraint is not None:
@@ -241,6 +256,8 @@ class Scenario:
             pcfg["gain_error"] = gain_error
         if seed is not None:
             pcfg["seed"] = seed
+        if plant_delay_s is not None:
+            pcfg["delay_s"] = plant_delay_s
         if pcfg:
             sc = replace(sc, plant=replace(sc.plant, **pcfg))
         top: dict[str, Any] = {}
@@ -386,7 +403,11 @@ def _parse(data: Mapping[str, Any], source: str, base: Path | None, default_name
         gusts=tuple(gusts),
         noise_std=_num_or_list(pl.get("noise", 0.0), "plant.noise", 8, positive=False),
         seed=_int(pl.get("seed", 0), "plant.seed"),
-        delay_s=_num(pl.get("delay_s", 0.0), "plant.delay_s", nonneg=True),
+        delay_s=(
+            _num_or_list(pl["delay_s"], "plant.delay_s", 4, positive=False)
+            if "delay_s" in pl
+            else None
+        ),
         substeps=_int(pl.get("substeps", 10), "plant.substeps", lo=1),
     )
 
@@ -425,6 +446,12 @@ def _parse(data: Mapping[str, Any], source: str, base: Path | None, default_name
     cveh = _vehicle(ct.pop("vehicle", "m100"), "controller.vehicle", base, source)
     sqp_iter = _int(ct.pop("sqp_max_iterations", 50), "controller.sqp_max_iterations", lo=1)
     sqp_tol = _num(ct.pop("sqp_tol", 1e-9), "controller.sqp_tol", positive=True)
+    profile = ct.pop("profile", "paper")
+    if not isinstance(profile, str) or profile not in WEIGHT_PROFILES:
+        raise ConfigError(
+            "controller.profile", profile, f"use one of: {', '.join(WEIGHT_PROFILES)}"
+        )
+    ct = {**weight_profile(profile), **ct}  # explicit weights override the profile's
     for key in ("stability_constraint", "obstacle_cost"):
         if key in ct:
             _bool(ct[key], f"controller.{key}")

@@ -170,7 +170,9 @@ def test_iteration_cap_gives_saturated_lbsc_fallback():
         a, b, _ = exact_row(x, t)
         expected = lyapunov.project_box_halfspace(sat, a, b, 1.0)  # saturated h(x), kept on (1d)
         np.testing.assert_allclose(res.u0, expected, atol=1e-12)
-        assert res.stability.projected == (a @ sat > b)
+        margin = float(a @ sat - b)
+        if abs(margin) > 1e-9 * (np.abs(a).sum() + abs(b)):  # on the row: rounding decides
+            assert res.stability.projected == (margin > 0)
         assert res.x_pred is None
         x = rk4_step(VEH, x, res.u0, 0.1, 5)
 

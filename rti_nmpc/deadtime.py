@@ -1,0 +1,285 @@
+# mypy: disable-error-code="no-untyped-def"
+"""Dead-time compensation: predict the measured state over the vehicle's input delay.
+
+A velocity-command autopilot answers a setpoint only after a pure delay ``d_i`` per axis
+(u, v, w, r): the input acting on axis ``i`` at time ``s`` is the command *sent* at
+``s - d_i``. A command computed from the measurement ``x(t)`` and sent at ``t`` therefore
+starts to act at ``t + d_i``; until then the vehicle flies the commands already in flight.
+The controllers handle this as a Smith-predictor-like state prediction:
+
+1. ``x_hat = x(t + D)`` with ``D = max_i d_i``: the model (SPEC section 1)
+   ``x_dot = f(x, u_d(s))``, ``u_d,i(s) = c_i(s - d_i)`` is integrated from the measured
+   ``x(t)`` over ``[t, t + D]``, where ``c`` is the history of commands sent (zero-order
+   hold: a vehicle keeps its last setpoint). The integration is piecewise: a new piece starts
+   at every ``sigma_j + d_i`` (a command's arrival on an axis), so any delay, including
+   fractions of a sample, is exact up to the RK4 error of steps of at most ``dt / 5``.
+2. The controller solves its problem at ``x_hat`` with the reference taken at ``t + D``, the
+   time the new command starts to act (for equal delays; see below).
+
+Per-axis delays: where ``d_i < D``, axis ``i`` also flies the *new* command over
+``[t + d_i, t + D]``, and the one after it if the gap exceeds a sample. Those commands are not
+known yet; they are taken from the controller's previous plan (its ``u_pred``), or the last
+command held where there is none (LBSC). That part is exact only when the plan does not change;
+and in the problem the new command then acts from ``t + D`` instead of ``t + d_i`` on that axis,
+a residual model error of ``D - d_i``.
+
+What is left uncompensated: model error over the dead time (gain, time constant, wind), and
+delay misestimation. The prediction is open loop over ``D``: a disturbance enters the state
+estimate only through the next measurement.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .kernels import jit_kernel
+from .vehicle import Vehicle
+
+Array = NDArray[np.float64]
+
+#: RK4 steps per sample period in the prediction (max. error 1.1e-7 over 0.45 s against a
+#: 100-step integration of the same model: far below any measurement noise)
+SUBSTEPS_PER_SAMPLE = 5
+
+
+@jit_kernel
+def _command_at(sigma, t_now, sent_t, sent_u, n_sent, plan_u, plan_t0, n_plan, dt, axis):
+    """Command of ``axis`` sent at time ``sigma``: the history (zero-order hold) before
+    ``t_now``, the plan (or the last command) from ``t_now`` on."""
+    eps = 1e-9 * dt
+    if sigma >= t_now - eps and n_plan > 0:
+        j = math.floor((sigma - plan_t0) / dt + 1e-6)
+        j = min(max(j, 0), n_plan - 1)
+        return plan_u[j, axis]
+    # last command sent at or before sigma
+    for k in range(n_sent - 1, -1, -1):
+        if sent_t[k] <= sigma + eps:
+            return sent_u[k, axis]
+    return 0.0  # before the first command: the vehicle was holding (zero velocity)
+
+
+@jit_kernel
+def _deriv(x, u, s_diag, f_diag, out):
+    """``out = f(x, u)`` of SPEC section 1 (scalar loops)."""
+    c = math.cos(x[3])
+    s = math.sin(x[3])
+    out[0] = c * x[4] - s * x[5]
+    out[1] = s * x[4] + c * x[5]
+    out[2] = x[6]
+    out[3] = x[7]
+    for i in range(4):
+        out[4 + i] = s_diag[i] * x[4 + i] + f_diag[i] * u[i]
+
+
+@jit_kernel
+def predict_kernel(
+    x,
+    t_now,
+    horizon_s,
+    delays,
+    sent_t,
+    sent_u,
+    n_sent,
+    plan_u,
+    plan_t0,
+    n_plan,
+    dt,
+    s_diag,
+    f_diag,
+    out,
+):
+    """``out = x(t_now + horizon_s)`` from ``x(t_now)`` under the delayed commands (see the
+    module docstring). Returns the number of pieces integrated."""
+    for j in range(8):
+        out[j] = x[j]
+    if horizon_s <= 0.0:
+        return 0
+    t_end = t_now + horizon_s
+    eps = 1e-9 * dt
+    # breakpoints: the arrival sigma + d_i of every known or planned command on every axis
+    nb_max = 4 * (n_sent + n_plan) + 2
+    bp = np.empty(nb_max)
+    nb = 0
+    bp[nb] = t_now
+    nb += 1
+    bp[nb] = t_end
+    nb += 1
+    for i in range(4):
+        for k in range(n_sent):
+            a = sent_t[k] + delays[i]
+            if t_now + eps < a < t_end - eps:
+                bp[nb] = a
+                nb += 1
+        for k in range(1, n_plan):
+            a = plan_t0 + k * dt + delays[i]
+            if a > t_now + eps and a < t_end - eps:
+                bp[nb] = a
+                nb += 1
+    # insertion sort (a few dozen entries at most)
+    for a in range(1, nb):
+        v = bp[a]
+        b = a - 1
+        while b >= 0 and bp[b] > v:
+            bp[b + 1] = bp[b]
+            b -= 1
+        bp[b + 1] = v
+    u = np.empty(4)
+    k1 = np.empty(8)
+    k2 = np.empty(8)
+    k3 = np.empty(8)
+    k4 = np.empty(8)
+    xs = np.empty(8)
+    h_max = dt / SUBSTEPS_PER_SAMPLE
+    pieces = 0
+    for p in range(nb - 1):
+        a = bp[p]
+        b = bp[p + 1]
+        span = b - a
+        if span <= eps:
+            continue
+        mid = 0.5 * (a + b)
+        for i in range(4):
+            u[i] = _command_at(
+                mid - delays[i], t_now, sent_t, sent_u, n_sent, plan_u, plan_t0, n_plan, dt, i
+            )
+        n_sub = max(1, math.ceil(span / h_max - 1e-9))
+        h = span / n_sub
+        for _ in range(n_sub):
+            _deriv(out, u, s_diag, f_diag, k1)
+            for j in range(8):
+                xs[j] = out[j] + 0.5 * h * k1[j]
+            _deriv(xs, u, s_diag, f_diag, k2)
+            for j in range(8):
+                xs[j] = out[j] + 0.5 * h * k2[j]
+            _deriv(xs, u, s_diag, f_diag, k3)
+            for j in range(8):
+                xs[j] = out[j] + h * k3[j]
+            _deriv(xs, u, s_diag, f_diag, k4)
+            for j in range(8):
+                out[j] += (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        pieces += 1
+    return pieces
+
+
+def resolve_delays(setting: float | str, vehicle: Vehicle) -> tuple[float, float, float, float]:
+    """Per-axis dead times for ``NmpcConfig.dead_time``: ``"auto"`` (the vehicle's
+    ``delay_s``), ``"off"`` (none) or seconds (every axis)."""
+    if setting == "auto":
+        return vehicle.delays
+    if setting == "off":
+        return (0.0, 0.0, 0.0, 0.0)
+    d = float(setting)
+    return (d, d, d, d)
+
+
+class DeadTime:
+    """History of sent commands and the state prediction over the dead time.
+
+    Args:
+        vehicle: the model's parameters (S, F of SPEC section 1).
+        delays_s: dead time per axis (u, v, w, r), s (one number: every axis).
+        dt_s: sample period, s (the plan's stage length).
+        horizon: length of the controller's plan (stages), 0 for none.
+
+    Preallocated: :meth:`predict` and :meth:`record` allocate nothing but the returned state.
+    """
+
+    def __init__(
+        self, vehicle: Vehicle, delays_s: float | Sequence[float], dt_s: float, horizon: int = 0
+    ) -> None:
+        self.delays_s = np.broadcast_to(np.asarray(delays_s, dtype=float), (4,)).copy()
+        if not np.all(np.isfinite(self.delays_s)) or np.any(self.delays_s < 0):
+            raise ValueError(f"dead times must be finite and >= 0, got {delays_s!r}")
+        self.shift_s = float(self.delays_s.max())
+        self.dt_s = float(dt_s)
+        self._s = vehicle.s_diag
+        self._f = vehicle.f_diag
+        cap = math.ceil(self.shift_s / self.dt_s) + 4
+        self._sent_t = np.full(cap, -math.inf)
+        self._sent_u = np.zeros((cap, 4))
+        self._n = 0
+        self._plan = np.zeros((max(horizon, 1), 4))
+        self._n_plan = 0
+        self._plan_t0 = 0.0
+        self._out = np.zeros(8)
+
+    @property
+    def active(self) -> bool:
+        """True when there is a dead time to compensate."""
+        return self.shift_s > 0.0
+
+    def reset(self) -> None:
+        """Forget the command history and the plan (the vehicle is assumed to hold)."""
+        self._n = 0
+        self._n_plan = 0
+
+    def record(self, u: Array, t: float, plan: Array | None = None) -> None:
+        """Note the command ``u`` (4,) sent at ``t`` (s) and, optionally, the plan it starts
+        (``plan[j]`` is the command to be sent at ``t + j dt``). A command without a plan (a
+        hold, a fallback sent by someone else) invalidates the previous plan."""
+        n, cap = self._n, self._sent_t.size
+        while n and self._sent_t[n - 1] >= t - 1e-9 * self.dt_s:
+            n -= 1  # a newer command replaces one recorded for the same or a later time
+        if n == cap:
+            self._sent_t[:-1] = self._sent_t[1:]
+            self._sent_u[:-1] = self._sent_u[1:]
+            n -= 1
+        self._sent_t[n] = t
+        self._sent_u[n] = u
+        self._n = n + 1
+        if plan is not None and plan.shape[0] <= self._plan.shape[0]:
+            self._plan[: plan.shape[0]] = plan
+            self._n_plan = plan.shape[0]
+            self._plan_t0 = t
+        else:
+            self._n_plan = 0
+
+    def predict(self, x: Array, t: float) -> Array:
+        """The state at ``t + shift_s`` predicted from the measurement ``x`` (8,) at ``t``
+        (a new array; the input is not modified)."""
+        predict_kernel(
+            x,
+            t,
+            self.shift_s,
+            self.delays_s,
+            self._sent_t,
+            self._sent_u,
+            self._n,
+            self._plan,
+            self._plan_t0,
+            self._n_plan,
+            self.dt_s,
+            self._s,
+            self._f,
+            self._out,
+        )
+        return self._out.copy()
+
+    def advance(self, x: Array, t: float, span_s: float) -> Array:
+        """The state at ``t + span_s`` from ``x`` at ``t`` under the recorded commands only
+        (a delayed plant of the nominal model, for benchmarks and tests)."""
+        predict_kernel(
+            x,
+            t,
+            span_s,
+            self.delays_s,
+            self._sent_t,
+            self._sent_u,
+            self._n,
+            self._plan,
+            self._plan_t0,
+            0,
+            self.dt_s,
+            self._s,
+            self._f,
+            self._out,
+        )
+        return self._out.copy()
+
+    def warm_up(self) -> None:
+        """Compile/load the prediction kernel now (not in the first control step)."""
+        self.predict(np.zeros(8), 0.0)
