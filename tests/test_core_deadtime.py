@@ -64,7 +64,7 @@ def test_prediction_equals_the_delayed_plant_for_equal_delays(delay, seed):
     cmds = rng.uniform(-1, 1, size=(20, 4))
     k = 12
     x0 = np.array([0.3, -0.2, 1.0, 0.4, 0.1, 0.0, -0.1, 0.2])
-    plant, states = _fly_plant(delay, cmds, x0)
+    _, states = _fly_plant(delay, cmds, x0)
     d = _history(delay, cmds, k)
     pred = d.predict(states[k], k * DT)
     # the plant's state at k dt + D: fly it again to that exact time
