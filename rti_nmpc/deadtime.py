@@ -12,7 +12,9 @@ The controllers handle this as a Smith-predictor-like state prediction:
    ``x(t)`` over ``[t, t + D]``, where ``c`` is the history of commands sent (zero-order
    hold: a vehicle keeps its last setpoint). The integration is piecewise: a new piece starts
    at every ``sigma_j + d_i`` (a command's arrival on an axis), so any delay, including
-   fractions of a sample, is exact up to the RK4 error of steps of at most ``dt / 5``.
+   fractions of a sample, is exact: within a piece the velocities, ``z`` and ``psi`` are the
+   closed-form solution of the linear part, and ``x``, ``y`` a Gauss-Legendre quadrature
+   (order 6 on sub-intervals of at most ``dt / 5``) of ``R(psi) [u, v]``.
 2. The controller solves its problem at ``x_hat`` with the reference taken at ``t + D``, the
    time the new command starts to act (for equal delays; see below).
 
@@ -41,8 +43,7 @@ from .vehicle import Vehicle
 
 Array = NDArray[np.float64]
 
-#: RK4 steps per sample period in the prediction (max. error 1.1e-7 over 0.45 s against a
-#: 100-step integration of the same model: far below any measurement noise)
+#: quadrature sub-intervals per sample period for x and y (the rest is closed form)
 SUBSTEPS_PER_SAMPLE = 5
 
 
@@ -60,19 +61,6 @@ def _command_at(sigma, t_now, sent_t, sent_u, n_sent, plan_u, plan_t0, n_plan, d
         if sent_t[k] <= sigma + eps:
             return sent_u[k, axis]
     return 0.0  # before the first command: the vehicle was holding (zero velocity)
-
-
-@jit_kernel
-def _deriv(x, u, s_diag, f_diag, out):
-    """``out = f(x, u)`` of SPEC section 1 (scalar loops)."""
-    c = math.cos(x[3])
-    s = math.sin(x[3])
-    out[0] = c * x[4] - s * x[5]
-    out[1] = s * x[4] + c * x[5]
-    out[2] = x[6]
-    out[3] = x[7]
-    for i in range(4):
-        out[4 + i] = s_diag[i] * x[4 + i] + f_diag[i] * u[i]
 
 
 @jit_kernel
@@ -128,11 +116,7 @@ def predict_kernel(
             b -= 1
         bp[b + 1] = v
     u = np.empty(4)
-    k1 = np.empty(8)
-    k2 = np.empty(8)
-    k3 = np.empty(8)
-    k4 = np.empty(8)
-    xs = np.empty(8)
+    work = np.empty(12)
     h_max = dt / SUBSTEPS_PER_SAMPLE
     pieces = 0
     for p in range(nb - 1):
@@ -146,23 +130,55 @@ def predict_kernel(
             u[i] = _command_at(
                 mid - delays[i], t_now, sent_t, sent_u, n_sent, plan_u, plan_t0, n_plan, dt, i
             )
-        n_sub = max(1, math.ceil(span / h_max - 1e-9))
-        h = span / n_sub
-        for _ in range(n_sub):
-            _deriv(out, u, s_diag, f_diag, k1)
-            for j in range(8):
-                xs[j] = out[j] + 0.5 * h * k1[j]
-            _deriv(xs, u, s_diag, f_diag, k2)
-            for j in range(8):
-                xs[j] = out[j] + 0.5 * h * k2[j]
-            _deriv(xs, u, s_diag, f_diag, k3)
-            for j in range(8):
-                xs[j] = out[j] + h * k3[j]
-            _deriv(xs, u, s_diag, f_diag, k4)
-            for j in range(8):
-                out[j] += (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        _piece(out, u, span, s_diag, f_diag, max(1, math.ceil(span / h_max - 1e-9)), work)
         pieces += 1
     return pieces
+
+
+@jit_kernel
+def _piece(x, u, span, s_diag, f_diag, n_sub, work):
+    """Advance ``x`` in place over ``span`` s at the constant input ``u``.
+
+    Exact for the linear part: per axis ``v_i(s) = v_inf + (v_i0 - v_inf) e^(-s/tau_i)`` with
+    ``v_inf = K_i u_i`` and ``z``, ``psi`` their integrals; ``x`` and ``y`` integrate
+    ``R(psi(s)) [u(s), v(s)]`` with 3-point Gauss-Legendre on ``n_sub`` sub-intervals (order 6;
+    the integrand is smooth). ``work``: scratch of 12 floats."""
+    tau = work[0:4]
+    vinf = work[4:8]
+    v0 = work[8:12]
+    for i in range(4):
+        tau[i] = -1.0 / s_diag[i]
+        vinf[i] = f_diag[i] * tau[i] * u[i]
+        v0[i] = x[4 + i]
+    psi0 = x[3]
+    h = span / n_sub
+    g = math.sqrt(0.6)
+    dx = 0.0
+    dy = 0.0
+    for k in range(n_sub):
+        c = (k + 0.5) * h
+        for node in range(3):
+            if node == 0:
+                sg, w = c - 0.5 * h * g, 5.0 / 9.0
+            elif node == 1:
+                sg, w = c, 8.0 / 9.0
+            else:
+                sg, w = c + 0.5 * h * g, 5.0 / 9.0
+            e0 = math.exp(-sg / tau[0])
+            e1 = math.exp(-sg / tau[1])
+            ub = vinf[0] + (v0[0] - vinf[0]) * e0
+            vb = vinf[1] + (v0[1] - vinf[1]) * e1
+            psi = psi0 + vinf[3] * sg - (v0[3] - vinf[3]) * tau[3] * math.expm1(-sg / tau[3])
+            cs = math.cos(psi)
+            sn = math.sin(psi)
+            dx += w * (cs * ub - sn * vb)
+            dy += w * (sn * ub + cs * vb)
+    x[0] += 0.5 * h * dx
+    x[1] += 0.5 * h * dy
+    x[2] += vinf[2] * span - (v0[2] - vinf[2]) * tau[2] * math.expm1(-span / tau[2])
+    x[3] = psi0 + vinf[3] * span - (v0[3] - vinf[3]) * tau[3] * math.expm1(-span / tau[3])
+    for i in range(4):
+        x[4 + i] = vinf[i] + (v0[i] - vinf[i]) * math.exp(-span / tau[i])
 
 
 def resolve_delays(setting: float | str, vehicle: Vehicle) -> tuple[float, float, float, float]:
