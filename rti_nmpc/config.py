@@ -24,27 +24,6 @@ DeadTimeSetting = float | Literal["auto", "off"]
 PAPER_Q_DIAG = (1e3, 1e3, 1e3, 10.0, 10.0, 10.0, 10.0, 10.0)
 PAPER_R_DIAG = (1.0, 1.0, 1.0, 1.0)
 
-#: Named weight profiles (``[controller] profile`` in a scenario, ``fly --profile``).
-#:
-#: ``paper``: SPEC section 4, for the paper's scenarios (no dead time).
-#: ``autopilot``: for real velocity-command autopilots, which answer after a dead time that is
-#: only known to a few tens of ms: R = 10 I lowers the loop's gain so that a dead time 50 %
-#: off the model's does not excite a saturated limit cycle (circle, ArduCopter-like vehicle,
-#: model 0.3 s, plant 0.15 / 0.45 s: tail RMSE 0.027 / 0.049 m at 95-99 % saturation with
-#: R = I, 0.0026 / 0.0011 m at 2.5-3.5 % with R = 10 I), at the price of a slightly slower
-#: convergence (2.1 s against 2.0 s) when the dead time is exact. See the README.
-WEIGHT_PROFILES: dict[str, dict[str, tuple[float, ...]]] = {
-    "paper": {"q_diag": PAPER_Q_DIAG, "r_diag": PAPER_R_DIAG},
-    "autopilot": {"q_diag": PAPER_Q_DIAG, "r_diag": (10.0, 10.0, 10.0, 10.0)},
-}
-
-
-def weight_profile(name: str) -> dict[str, tuple[float, ...]]:
-    """The weights of profile ``name`` (see :data:`WEIGHT_PROFILES`)."""
-    if name not in WEIGHT_PROFILES:
-        raise ConfigError("profile", name, f"use one of: {', '.join(WEIGHT_PROFILES)}")
-    return dict(WEIGHT_PROFILES[name])
-
 
 def _diag(name: str, value: Sequence[float], n: int, strictly_positive: bool) -> tuple[float, ...]:
     try:
@@ -152,6 +131,40 @@ class OsqpSettings:
         }
 
 
+#: Named weight profiles (``[controller] profile`` in a scenario, ``fly --profile``).
+#:
+#: ``paper``: SPEC section 4, for the paper's scenarios (no dead time).
+#: ``autopilot``: for real velocity-command autopilots, which answer after a dead time that is
+#: only known to a few tens of ms. R = 10 I lowers the loop's gain so that a dead time 50 %
+#: off the model's does not excite a saturated limit cycle (circle, ArduCopter-like vehicle,
+#: model 0.3 s, plant 0.15 / 0.45 s: with R = I every command saturates, 95-99 % of samples),
+#: and R weights ``u - u_ff`` (the reference's feed-forward input) rather than ``u``, so that
+#: the larger R does not make the vehicle lag a moving reference (lemniscate on the
+#: arducopter-sitl file: max heading error over the tail 14.7 -> 0.7 deg, tail RMSE
+#: 0.0092 -> 0.0002 m). Measured figures in the README ("Flying a real autopilot").
+WEIGHT_PROFILES: dict[str, dict[str, Any]] = {
+    "paper": {"q_diag": PAPER_Q_DIAG, "r_diag": PAPER_R_DIAG, "input_cost_about": "zero"},
+    "autopilot": {
+        "q_diag": PAPER_Q_DIAG,
+        "r_diag": (10.0, 10.0, 10.0, 10.0),
+        "input_cost_about": "reference",
+        # the saturated start (the vehicle far from the path, the row active) can need more
+        # ADMM iterations than the paper's 400; the time limit still bounds a solve (20 ms)
+        "osqp": OsqpSettings(max_iter=4000),
+        # ... and when even that is cut short by the time limit, a nearly feasible iterate
+        # (primal residual <= 1e-2, about 10x that of a solved QP) is applied, not the fallback
+        "inexact_prim_res": 1e-2,
+    },
+}
+
+
+def weight_profile(name: str) -> dict[str, Any]:
+    """The settings of profile ``name`` (see :data:`WEIGHT_PROFILES`): ``NmpcConfig`` fields."""
+    if name not in WEIGHT_PROFILES:
+        raise ConfigError("profile", name, f"use one of: {', '.join(WEIGHT_PROFILES)}")
+    return dict(WEIGHT_PROFILES[name])
+
+
 @dataclass(frozen=True)
 class NmpcConfig:
     """Problem P(x(t_k)) of SPEC section 4 and how it is solved (section 5).
@@ -182,6 +195,11 @@ class NmpcConfig:
         obstacles: obstacle list (centres and safety radii r_s).
         obstacle_weight, obstacle_steepness_per_m, obstacle_form: lambda, k, form.
         model_substeps: RK4 steps per sample in the prediction model.
+        inexact_prim_res: a QP stopped by OSQP's iteration or time cap is applied anyway (its
+            ``u_0`` clipped to the box and projected onto the exact row (1d), as always) when
+            its primal residual (OSQP's, of the scaled problem) is at most this; the status
+            still says ``max_iter_reached``/``time_limit_reached``. 0 (the default): such a
+            step takes the fallback (saturated h).
         dead_time: dead-time compensation (see :mod:`rti_nmpc.deadtime`): ``"auto"`` uses
             the prediction model's ``Vehicle.delay_s`` (per axis), ``"off"`` none, a number
             of seconds that delay on every axis. With a dead time the measured state is
@@ -211,6 +229,7 @@ class NmpcConfig:
     obstacle_steepness_per_m: float = 5.0
     obstacle_form: ObstacleForm = "logistic"
     model_substeps: int = 1
+    inexact_prim_res: float = 0.0
     dead_time: DeadTimeSetting = "auto"
     kernels: Kernels = "auto"
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
@@ -243,6 +262,7 @@ class NmpcConfig:
                 "infeasible_policy", self.infeasible_policy, "use 'soften', 'fallback' or 'drop'"
             )
         _positive("slack_penalty", self.slack_penalty)
+        _positive("inexact_prim_res", self.inexact_prim_res, allow_zero=True)
         for name in ("stability_constraint", "obstacle_cost"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(name, getattr(self, name), "give true or false")

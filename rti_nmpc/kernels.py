@@ -232,6 +232,7 @@ def warm_up() -> None:
         ref4,
         0,
         np.ones((n + 1, 8)),
+        ref4,
         np.zeros(nz),
         d,
         d,
@@ -343,6 +344,7 @@ def prepare_kernel(
     ref_eta_ddot,
     k0,
     qx2,
+    q_u,
     q,
     d_psi,
     d_u,
@@ -380,7 +382,8 @@ def prepare_kernel(
     u_max,
 ):
     """The whole preparation phase in one call: shift the guess (and duals) one stage, put
-    the reference window on the guess's yaw branch, fill ``q``, linearize the dynamics into
+    the reference window on the guess's yaw branch, fill ``q`` (``q_u``: the input part per
+    reference row), linearize the dynamics into
     ``ax``/``lo``/``hi``, evaluate the stability row at the predicted state into ``ax``
     (normalized), write the scaled copies OSQP receives and the scaled warm start.
 
@@ -410,6 +413,10 @@ def prepare_kernel(
             if j == 3:
                 val += two_pi * m
             q[12 * i + j] = qx2[i, j] * val
+    # input cost: q_u = -2 R u_ff per cache row (zeros when R weights u itself)
+    for i in range(n):
+        for j in range(4):
+            q[12 * i + 8 + j] = q_u[k0 + i, j]
     linearize_into(
         x_guess,
         u_guess,

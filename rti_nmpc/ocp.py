@@ -92,12 +92,7 @@ class ShootingController:
         self._p_buf = np.zeros(NU)
         self._u_buf = np.zeros(NU)
         # fused (numba) RTI phases: possible for the default problem class
-        self._fused_ok = (
-            self._jit
-            and cfg.input_cost_about == "zero"
-            and not cfg.uses_obstacles
-            and cfg.stability_row == "predicted"
-        )
+        self._fused_ok = self._jit and not cfg.uses_obstacles and cfg.stability_row == "predicted"
         self._u0_hat = np.zeros(NU)
         self._xa_buf = np.zeros(NX)
         self._y_zero = np.zeros(self.qp.m)
@@ -172,6 +167,7 @@ class ShootingController:
         self._a_hat_l = [0.0, 0.0, 0.0, 0.0]
         self._u0_hat_l = [0.0, 0.0, 0.0, 0.0]
         self._cache_len = 256
+        self._q_u = np.zeros((self._cache_len + n_ + 1, NU))  # input part of q per cache row
         # dead-time compensation: problems are posed at t + shift_s (rti_nmpc.deadtime)
         self.dead_time = DeadTime(vehicle, resolve_delays(cfg.dead_time, vehicle), cfg.dt_s, n_)
         self._shift_s = self.dead_time.shift_s
@@ -265,6 +261,9 @@ class ShootingController:
                 return k
         times = t + self._dt * np.arange(self._cache_len + n1)
         self._cache = self.reference.sample(times)
+        if self.config.input_cost_about == "reference":  # q_u = -2 R u_ff per cache row
+            c = self._cache
+            self._q_u = -2.0 * self.config.r * (c.vb_dot - self._s * c.state[:, 4:]) / self._f
         return 0
 
     def _window(self, k0: int, yaw_branch: int) -> ReferenceSamples:
@@ -476,12 +475,21 @@ class ShootingController:
         sol = qp.solve_feedback(x, rhs, slack_hi)
         out.solution = sol
         out.status = status_from_osqp(sol.status_val)
-        if not out.status.ok:
+        if not self._usable(out.status, sol):
             out.fallback = Fallback.SOLVER_FAILED
         elif not (math.isfinite(float(sol.z.sum())) and math.isfinite(float(sol.y.sum()))):
             # (a sum is non-finite if any entry is; a finite overflow only errs on the safe side)
             out.status, out.fallback = Status.NUMERICAL_ERROR, Fallback.NON_FINITE_SOLUTION
         return out
+
+    def _usable(self, status: Status, sol: QpSolution) -> bool:
+        """Whether the QP's solution is applied: solved, or stopped at a cap with a primal
+        residual within ``config.inexact_prim_res`` (the non-finite check comes after)."""
+        return status.ok or (
+            status.capped
+            and self.config.inexact_prim_res > 0.0
+            and sol.prim_res <= self.config.inexact_prim_res
+        )
 
     def _accept(self, sol: QpSolution) -> None:
         """Store a QP solution as the new guess (``sol.z``/``sol.y`` are fresh arrays)."""

@@ -56,6 +56,7 @@ class QpSolution:
     iterations: int
     z: Array
     y: Array
+    prim_res: float = 0.0  # OSQP's primal residual (of the scaled problem OSQP sees)
 
 
 class ShootingQp:
@@ -332,7 +333,7 @@ class ShootingQp:
         self._vectors_synced = False
         info = raw.info
         sol = raw.solution
-        return QpSolution(int(info.status_val), int(info.iter), sol.x, sol.y)
+        return QpSolution(int(info.status_val), int(info.iter), sol.x, sol.y, float(info.prim_res))
 
     def solve_feedback(self, x0: Array, row_hi: float, slack_hi: float) -> QpSolution:
         """Feedback phase after :meth:`push_all`: set ``x_0 = x0`` and the stability row's
@@ -390,13 +391,15 @@ class ShootingQp:
             info = raw.info
             sol = raw.solution
             status, iters, zs, ys = info.status_val, info.iter, sol.x, sol.y
+            prim = info.prim_res
         else:
             assert self._solver is not None
             res = self._solver.solve(raise_error=False)
             status, iters, zs, ys = res.info.status_val, res.info.iter, res.x, res.y
+            prim = res.info.prim_res
         zs *= self._s_z
         ys *= self._s_y
-        return QpSolution(int(status), int(iters), zs, ys)
+        return QpSolution(int(status), int(iters), zs, ys, float(prim))
 
     def matrices(self) -> tuple[sp.csc_matrix, Array, sp.csc_matrix, Array, Array]:
         """Copies of ``(P, q, A, l, u)`` as currently filled (P upper triangular)."""

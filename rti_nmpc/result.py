@@ -31,6 +31,12 @@ class Status(enum.Enum):
         """True when the QP's solution was applied."""
         return self in (Status.SOLVED, Status.SOLVED_INACCURATE)
 
+    @property
+    def capped(self) -> bool:
+        """True when OSQP stopped at its iteration or time cap (see
+        ``NmpcConfig.inexact_prim_res``)."""
+        return self in (Status.MAX_ITER_REACHED, Status.TIME_LIMIT_REACHED)
+
 
 class Fallback(enum.Enum):
     """Why a step applied a fallback command instead of the QP's ``u_0``."""

@@ -119,6 +119,7 @@ class RtiController(ShootingController):
             c.eta_ddot,
             k0,
             self._qx2,
+            self._q_u,
             qp.q,
             self._k_dpsi,
             self._k_du,
@@ -207,7 +208,7 @@ class RtiController(ShootingController):
         if not policy_fb:
             sol = qp.solve_fused()
             status = status_from_osqp(sol.status_val)
-            if status.ok:
+            if self._usable(status, sol):
                 finite, projected, au = kernels.post_kernel(
                     sol.z,
                     sol.y,

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from rti_nmpc import (
+    ConfigError,
     Fallback,
     LbscController,
     NmpcConfig,
@@ -246,3 +247,23 @@ def test_obstacle_cost_pushes_prediction_away():
             d.append(np.hypot(x[0] - 1.0, x[1] - 0.05) - 0.25)
         clear.append(min(d))
     assert clear[0] < 0.0 < clear[1]  # without the cost it flies through the region, with it not
+
+
+def test_capped_qp_is_applied_when_nearly_feasible_and_kept_on_the_row():
+    """inexact_prim_res: an iterate stopped by the cap is applied (clipped, projected onto the
+    exact row) when its primal residual is within the tolerance; otherwise the fallback."""
+    x = np.array([0.2, 0.1, 2.0, 0.3, 0.0, 0.0, 0.0, 0.0])
+    osqp = OsqpSettings(max_iter=3, check_termination=1)
+    loose = RtiController(VEH, REF, NmpcConfig(osqp=osqp, inexact_prim_res=1e3))
+    strict = RtiController(VEH, REF, NmpcConfig(osqp=osqp, inexact_prim_res=1e-14))
+    for k in range(3):
+        t = 0.1 * k
+        r1, r2 = loose.step(x, t), strict.step(x, t)
+        assert r1.status is Status.MAX_ITER_REACHED and r1.fallback is Fallback.NONE
+        assert r1.u_pred is not None and np.all(np.abs(r1.u0) <= 1.0)
+        a, b, _ = exact_row(x, t)
+        assert a @ r1.u0 <= b + 1e-9 * (np.abs(a).sum() + abs(b))
+        assert r2.status is Status.MAX_ITER_REACHED and r2.fallback is Fallback.SOLVER_FAILED
+        x = rk4_step(VEH, x, r1.u0, 0.1, 5)
+    with pytest.raises(ConfigError, match="inexact_prim_res"):
+        NmpcConfig(inexact_prim_res=-1.0)

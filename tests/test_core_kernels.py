@@ -58,14 +58,17 @@ def test_linearization_kernel_fills_the_same_qp(horizon):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
 
 
-def test_closed_loop_is_identical_with_and_without_kernels():
+@pytest.mark.parametrize("input_cost_about", ["zero", "reference"])
+def test_closed_loop_is_identical_with_and_without_kernels(input_cost_about):
     # accurate QPs, so that rounding differences are not amplified by early ADMM termination
     osqp = OsqpSettings(
         eps_abs=1e-10, eps_rel=1e-10, max_iter=20000, time_limit_s=0.0, polishing=True
     )
     runs = []
     for k in ("numba", "numpy"):
-        ctrl = RtiController(VEH, REF, NmpcConfig(kernels=k, osqp=osqp))
+        cfg = NmpcConfig(kernels=k, osqp=osqp, input_cost_about=input_cost_about)
+        ctrl = RtiController(VEH, REF, cfg)
+        assert ctrl._fused_ok == (k == "numba")  # the compiled path covers both input costs
         x = np.zeros(8)
         us = []
         for i in range(40):
