@@ -13,6 +13,11 @@
   against a SITL running faster than real time.
 * Everything received and sent is written to a ``.tlog`` (8-byte big-endian microseconds
   + the raw MAVLink frame, the format of MAVProxy/QGroundControl telemetry logs).
+* TCP links never reconnect on their own (pymavlink's ``autoreconnect`` would retry forever
+  inside a read, hanging the bridge when the autopilot goes away): a closed connection sets
+  :attr:`Link.down`, reads stop, a reconnect is tried at most once per ``reconnect_period_s``
+  (each attempt bounded by ``connect_timeout_s``), and the caller decides when the link is lost
+  (``--link-lost``).
 
 Every wait is bounded (a wall-clock timeout), never a bare blocking read.
 """
@@ -23,6 +28,7 @@ import contextlib
 import hashlib
 import os
 import select
+import socket
 import struct
 import time
 from collections import deque
@@ -50,6 +56,15 @@ class VehicleRefusedError(BridgeError):
 
 class LinkLostError(BridgeError):
     exit_code = 4
+
+
+MSG_ID_EXTENDED_SYS_STATE = 245
+MAV_LANDED_STATE_UNDEFINED = 0
+MAV_LANDED_STATE_ON_GROUND = 1
+MAV_LANDED_STATE_IN_AIR = 2
+MAV_LANDED_STATE_TAKEOFF = 3
+MAV_LANDED_STATE_LANDING = 4
+LANDED_STATE_NAMES = {0: "undefined", 1: "on ground", 2: "in air", 3: "taking off", 4: "landing"}
 
 
 class ModeChangedError(BridgeError):
@@ -93,6 +108,16 @@ def load_signing_key(path: str | Path) -> bytes:
     if not text:
         raise BridgeError(f"signing key {p}: the file is empty")
     return hashlib.sha256(text.encode()).digest()
+
+
+class _Quiet:
+    """A write-only sink for pymavlink's console prints (``redirect_stdout``)."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+    def flush(self) -> None:
+        pass
 
 
 class Tlog:
@@ -212,6 +237,7 @@ class VehicleState:
     odometry: Stamped | None = None
     ekf_flags: int | None = None
     sys_status: Stamped | None = None
+    landed_state: int | None = None  # EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)
     acks: dict[int, Stamped] = field(default_factory=dict)
     statustext: deque[str] = field(default_factory=lambda: deque(maxlen=20))
     heartbeats: int = 0
@@ -285,6 +311,8 @@ class Link:
             and every unsigned or badly signed incoming frame is rejected.
         tlog: path of a ``.tlog`` to record all traffic to, or None.
         heartbeat_period_s: our heartbeat period (wall clock).
+        reconnect_period_s: TCP only: after the peer closed the connection, try to connect
+            again at most this often (wall s); each attempt waits at most ``connect_timeout_s``.
     """
 
     def __init__(
@@ -300,19 +328,31 @@ class Link:
         heartbeat_period_s: float = 1.0,
         baud: int = 115200,
         clock: Callable[[], float] = time.monotonic,
+        reconnect_period_s: float = 1.0,
+        connect_timeout_s: float = 0.2,
     ) -> None:
         mavutil = mavutil_v2()
         self.url = url
         try:
-            self.conn = mavutil.mavlink_connection(
-                url,
-                baud=baud,
-                source_system=source_system,
-                source_component=source_component,
-                autoreconnect=url.startswith("tcp:"),
-            )
+            with contextlib.redirect_stdout(_Quiet()):  # pymavlink prints its retries
+                self.conn = mavutil.mavlink_connection(
+                    url,
+                    baud=baud,
+                    source_system=source_system,
+                    source_component=source_component,
+                    autoreconnect=False,
+                )
         except (OSError, ValueError) as exc:
             raise BridgeError(f"cannot open MAVLink connection {url!r}: {exc}") from None
+        self.down: str | None = None  # why the connection is down (TCP closed), else None
+        self.reconnects = 0
+        self.reconnect_period_s = reconnect_period_s
+        self.connect_timeout_s = connect_timeout_s
+        self._last_reconnect = -1e9
+        if isinstance(self.conn, mavutil.mavtcp):
+            # replace pymavlink's print-and-reconnect handlers (see the module docstring)
+            self.conn.handle_eof = lambda: self._mark_down("the vehicle closed the TCP connection")
+            self.conn.handle_disconnect = lambda: self._mark_down("the TCP connection was reset")
         self.mav = self.conn.mav
         self.target_system = target_system
         self.target_component = target_component
@@ -336,6 +376,36 @@ class Link:
             self.mav.set_send_callback(self._count_send)
 
     # -- plumbing ------------------------------------------------------------------------------
+    def _mark_down(self, why: str) -> None:
+        if self.down is None:
+            self.down = why
+
+    def try_reconnect(self) -> bool:
+        """TCP link down: one bounded connection attempt (rate-limited); True if it is up."""
+        if self.down is None:
+            return True
+        now = self._clock()
+        if now - self._last_reconnect < self.reconnect_period_s:
+            return False
+        self._last_reconnect = now
+        conn = self.conn
+        addr = getattr(conn, "destination_addr", None)
+        if addr is None:
+            return False
+        try:
+            sock = socket.create_connection(addr, timeout=self.connect_timeout_s)
+        except OSError:
+            return False
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        with contextlib.suppress(OSError):
+            conn.port.close()
+        conn.port = sock
+        conn.fd = sock.fileno()
+        self.down = None
+        self.reconnects += 1
+        return True
+
     @property
     def local_port(self) -> int | None:
         """The local UDP/TCP port (e.g. of ``udpin:127.0.0.1:0``), if any."""
@@ -415,6 +485,8 @@ class Link:
             st.ekf_flags = int(msg.flags)
         elif mtype == "SYS_STATUS":
             st.sys_status = Stamped(msg, now)
+        elif mtype == "EXTENDED_SYS_STATE":
+            st.landed_state = int(msg.landed_state)
         elif mtype == "COMMAND_ACK":
             st.acks[int(msg.command)] = Stamped(msg, now)
         elif mtype == "STATUSTEXT":
@@ -427,6 +499,8 @@ class Link:
         def bad() -> None:
             self.stats.rx_bad += 1
 
+        if self.down is not None and not self.try_reconnect():
+            return ()
         return incoming_frames(self.conn, bad)
 
     def _read_available(self, now: float) -> list[Any]:
@@ -456,7 +530,7 @@ class Link:
     def poll(self, timeout_s: float) -> list[Any]:
         """Wait up to ``timeout_s`` (wall) for data; return the accepted messages (maybe none)."""
         self.service()
-        fd = self._fd()
+        fd = self._fd() if self.down is None else None  # a closed socket is always readable
         timeout_s = max(0.0, timeout_s)
         if fd is not None:
             try:
@@ -533,6 +607,8 @@ class Link:
             )
 
         for attempt in range(retries + 1):
+            if self.down is not None and not self.try_reconnect():
+                raise BridgeError(f"cannot send {what or cmd}: {self.down}")
             self.mav.command_long_send(self.tsys, self.tcomp, cmd.command, attempt, *cmd.params)
             if self.wait_for(acked, timeout_s):
                 return int(self.state.acks[cmd.command].msg.result)
