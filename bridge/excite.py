@@ -30,6 +30,7 @@ the same code as ``identify --log`` (:mod:`bridge.identify_log`).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any, TextIO
 
@@ -38,6 +39,7 @@ from numpy.typing import NDArray
 
 from rti_nmpc import Vehicle
 
+from . import fence as fz
 from ._simapi import LogRecorder, Scenario, load_scenario
 from .identify import AXES, UNITS
 from .mavlink_io import BridgeError
@@ -197,6 +199,44 @@ def plan_excitation(
     )
 
 
+# Defaults of ``identify --connect`` per autopilot: (box half-size m, least altitude m). PX4's
+# estimated position wanders under zero-velocity setpoints while its velocity stays near zero:
+# on SIH 3.6-5.2 m (horizontally and vertically) over the 42 s test, so +/-3 m and +/-5 m boxes
+# aborted there (shared/px4-sitl/README.md says about 5 m); ArduCopter's stays within centimetres.
+DIALECT_DEFAULTS: dict[str, tuple[float, float]] = {"ardupilot": (3.0, 4.0), "px4": (8.0, 9.0)}
+ALTITUDE_MARGIN_M = 1.0  # default altitude: at least box + this (the box stays above the ground)
+
+
+@dataclass(frozen=True)
+class DialectPlan:
+    """The excitation for one autopilot: plan, take-off altitude (m), notes, why (one line)."""
+
+    plan: ExcitationPlan
+    altitude_m: float
+    notes: tuple[str, ...] = ()
+    why: str = ""
+
+
+def dialect_defaults(
+    dialect: str, box_m: float | None, altitude_m: float | None
+) -> tuple[float, float]:
+    """(box m, altitude m) for ``dialect``: the given values, else :data:`DIALECT_DEFAULTS`
+    (the default altitude is raised to ``box + ALTITUDE_MARGIN_M`` for a larger box)."""
+    box_d, alt_d = DIALECT_DEFAULTS[dialect]
+    box = float(box_m) if box_m is not None else box_d
+    alt = float(altitude_m) if altitude_m is not None else max(alt_d, box + ALTITUDE_MARGIN_M)
+    return box, alt
+
+
+def excitation_fence(start_local_m: Array, box_m: float) -> fz.Fence:
+    """The excitation's box as a :class:`bridge.fence.Fence`: +/-``box_m`` on every axis around
+    the point the excitation starts at (local ENU, m; the altitude band is clipped at 0 m)."""
+    p0 = np.asarray(start_local_m, dtype=float)
+    z0 = float(p0[2])
+    fence = fz.Fence.box(box_m, box_m, max(0.0, z0 - box_m), z0 + box_m, option="--box")
+    return fence.placed(p0[:2], 0.0)
+
+
 def excitation_scenario(plan: ExcitationPlan, vehicle: Vehicle, altitude_m: float) -> Scenario:
     """A scenario object for the bridge's flight machinery (name, dt, duration, vehicle)."""
     base = load_scenario("circle")
@@ -226,15 +266,45 @@ class ExcitationFlight(Flight):
         plan: ExcitationPlan,
         vehicle: Vehicle,
         out: TextIO | None = None,
+        by_dialect: Mapping[str, DialectPlan] | None = None,
     ) -> None:
+        """``by_dialect``: plans chosen once the autopilot is known (keyed by dialect name,
+        ``"ardupilot"`` / ``"px4"``): its plan and altitude replace ``plan`` and
+        ``opts.takeoff_alt_m`` before arming (see :func:`dialect_defaults`)."""
         self.plan = plan
+        self.by_dialect = dict(by_dialect) if by_dialect else None
         self.t0_vehicle_s: float | None = None
         alt = opts.takeoff_alt_m if opts.takeoff_alt_m is not None else 3.0
         sc = excitation_scenario(plan, vehicle, alt)
         super().__init__(replace(opts, scenario=sc, vehicle=None, duration_s=None), out)
 
+    def _prepare_vehicle(self) -> None:
+        """Pick the plan of the detected autopilot (``by_dialect``), then arm and take off.
+
+        The plan (and its box) is final only from here on: whatever derives from
+        ``self.plan.box_m`` (the box check) must read it after this point."""
+        d = self.dialect
+        if self.by_dialect is not None and d is not None and d.name in self.by_dialect:
+            choice = self.by_dialect[d.name]
+            self.plan = choice.plan
+            self.opts = replace(self.opts, takeoff_alt_m=choice.altitude_m)
+            alt = choice.altitude_m
+            self.sc = excitation_scenario(choice.plan, self.sc.controller_vehicle, alt)
+            self.say(
+                f"{d.name}: box +/-{choice.plan.box_m:g} m, altitude {choice.altitude_m:g} m"
+                + (f" ({choice.why})" if choice.why else "")
+            )
+            for n in choice.notes:
+                self.say(n)
+        super()._prepare_vehicle()
+
     def _build_controller(self) -> None:
         """No controller: the schedule is open loop."""
+
+    def _check_fence_before_arming(self) -> None:
+        """No reference path: the fence is the box around the point the excitation starts at
+        (:func:`excitation_fence`, placed then); its floor is checked before arming by
+        :meth:`_check_reference_altitude`."""
 
     def _check_reference_altitude(self, alt: float) -> None:
         floor = alt - self.plan.box_m
@@ -259,6 +329,8 @@ class ExcitationFlight(Flight):
         x_first, T0, _ = first
         self.t0_vehicle_s = T0
         p0 = np.asarray(x_first[:3], dtype=float).copy()
+        fence = self.fence_flight = excitation_fence(p0, plan.box_m)
+        self.fence_report.update(enabled=True, fence=fence.as_dict())
         ref = np.concatenate([p0, [float(x_first[3])], np.zeros(4)])
         meta = {
             "name": "identify-flight",
@@ -318,14 +390,17 @@ class ExcitationFlight(Flight):
                 if k >= n_steps:
                     break
             t_ctrl = k * dt
-            off = np.asarray(x_local[:3], dtype=float) - p0
-            if not np.all(np.abs(off) <= plan.box_m):
+            breach = fence.check_points(x_local[None, :3], [t_ctrl]).first_breach
+            if breach is not None:
                 self._send_hold()
-                i = int(np.argmax(np.abs(off)))
+                self.fence_report["breach"] = {"kind": "the measured position", **breach.as_dict()}
+                axis = breach.bound[0] if breach.bound[0] in "xy" else "z"
+                off = breach.value_m if axis != "z" else breach.value_m - float(p0[2])
                 raise ExcitationAbortedError(
-                    f"the vehicle left the +/-{plan.box_m:g} m box ({'xyz'[i]} "
-                    f"{off[i]:+.2f} m from the start, local ENU) at t = {t_ctrl:.1f} s of the "
-                    f"excitation: aborted; holding zero velocity, then {o.on_exit}"
+                    f"the vehicle left the +/-{plan.box_m:g} m box ({axis} {off:+.2f} m from the "
+                    f"start, local ENU) at t = {t_ctrl:.1f} s of the excitation: "
+                    f"{breach.describe('local ENU')}; aborted; holding zero velocity, then "
+                    f"{o.on_exit}"
                 )
             cmd, label = plan.command_at(t_ctrl)
             if label != label_prev:
