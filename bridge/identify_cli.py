@@ -10,8 +10,11 @@ Two sources, one fit:
 The fit (:mod:`bridge.identify`) is output-error least squares of the first-order model with a
 pure delay per axis. Every requested axis (``--axes``, default all four) must pass the
 excitation and quality checks, or nothing is written (exit 2, one line saying which axis and
-why). Axes not requested keep the ``--vehicle`` values. The vehicle file is the format every
-other command reads (``rti-nmpc fly --vehicle FILE``, a scenario's ``vehicle = "FILE"``).
+why). Each identified axis gets its K, tau and dead time (``delay_s``, ms; the controller
+compensates it); axes not requested keep the ``--vehicle`` values (all three). The vehicle file
+is the format every other command reads (``rti-nmpc fly --vehicle FILE``, a scenario's
+``vehicle = "FILE"``). ``--connect`` keeps the flight's ``.tlog`` next to ``--out`` (or at
+``--tlog``); without either it is temporary, removed after a fit, and never named.
 """
 
 from __future__ import annotations
@@ -43,9 +46,9 @@ EPILOG = """exit codes:
 examples:
   rti-nmpc identify --log flight.tlog --out my-quad.toml
   rti-nmpc identify --log flight.tlog --axes u,v --delay 0.3
-  rti-nmpc identify --connect udpin:127.0.0.1:14550 --amplitude 0.5 --box 3 --altitude 4 \\
-      --out my-quad.toml
-  rti-nmpc fly --connect udpin:127.0.0.1:14550 --scenario circle --vehicle my-quad.toml
+  rti-nmpc identify --connect tcp:127.0.0.1:5760 --out my-quad.toml      (ArduCopter SITL)
+  rti-nmpc identify --connect udpin:127.0.0.1:14540 --out my-quad.toml   (PX4 offboard link)
+  rti-nmpc fly --connect tcp:127.0.0.1:5760 --scenario circle --vehicle my-quad.toml
 """
 
 
@@ -252,19 +255,20 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     ex.add_argument(
         "--box",
         type=_positive,
-        default=3.0,
+        default=None,
         metavar="M",
         help="abort (hold, land) if the vehicle gets farther than M metres from where the "
         "excitation started on any axis; u/v/w steps are shortened to move at most 60 %% of "
-        "it (default 3)",
+        "it (default by autopilot: 3 on ArduPilot, 8 on PX4, whose position estimate wanders "
+        "by metres during the test)",
     )
     ex.add_argument(
         "--altitude",
         type=_positive,
-        default=4.0,
+        default=None,
         metavar="M",
-        help="take-off / hover altitude above home, m (default 4; altitude - box must stay "
-        "above 0.5 m)",
+        help="take-off / hover altitude above home, m (default by autopilot: 4 on ArduPilot, "
+        "9 on PX4, at least box + 1; altitude - box must stay above 0.5 m)",
     )
     ex.add_argument(
         "--step", type=_positive, default=3.0, metavar="S", help="step duration, s (default 3)"
@@ -281,7 +285,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--tlog",
         default=None,
         metavar="PATH",
-        help="keep the flight's .tlog here (default: a temporary file, kept only on failure)",
+        help="keep the flight's .tlog here (default: next to --out, e.g. my-quad.tlog; "
+        "without --out a temporary file, kept only on failure)",
     )
     ex.add_argument(
         "--log-dir",
@@ -393,15 +398,21 @@ def _plot(path: str, data: UniformData, fits: list[AxisFit]) -> str | None:
 def build_vehicle(
     fits: list[AxisFit], base: Any, input_scale: tuple[float, ...], name: str, source: str
 ) -> Any:
-    """The identified vehicle: fitted axes from ``fits``, the others from ``base``."""
+    """The identified vehicle: fitted axes from ``fits``, the others from ``base``.
+
+    Per fitted axis the vehicle gets K, tau and the fitted dead time (``delay_s``, rounded to
+    the millisecond: the controller compensates it, ``NmpcConfig.dead_time = "auto"``); the
+    axes not fitted keep the base vehicle's K, tau and delay. ``to_toml`` writes one delay
+    when the four are equal, else four (u, v, w, r)."""
     from rti_nmpc import Vehicle
 
     gain, tau = list(base.gain), list(base.tau_s)
+    delay = list(base.delays)
     for f in fits:
         i = AXES.index(f.axis)
         gain[i], tau[i] = float(f.gain), float(f.tau_s)
-    delays = [f.delay_s for f in fits if math.isfinite(f.delay_s)]
-    delay = round(float(np.median(delays)), 3) if delays else base.delay_s
+        if math.isfinite(f.delay_s):
+            delay[i] = round(float(f.delay_s), 3)  # the dead time the controller compensates
     kept = [a for a in AXES if a not in {f.axis for f in fits}]
     desc = (
         f"identified from {source}: "
@@ -409,16 +420,29 @@ def build_vehicle(
             f"{f.axis} K {f.gain:.4g} tau {f.tau_s:.4g} s delay {f.delay_s:.3f} s R2 {f.r2:.4f}"
             for f in fits
         )
-        + (f"; {', '.join(kept)} kept from {base.name}" if kept else "")
-        + "; delay_s is the median over the axes"
+        + (f"; {', '.join(kept)} (K, tau, delay) kept from {base.name}" if kept else "")
     )
     return Vehicle(
         name,
         (gain[0], gain[1], gain[2], gain[3]),
         (tau[0], tau[1], tau[2], tau[3]),
         (input_scale[0], input_scale[1], input_scale[2], input_scale[3]),
-        delay,
+        (delay[0], delay[1], delay[2], delay[3]),
         desc,
+    )
+
+
+def written_summary(veh: Any, fits: list[AxisFit], base: Any) -> str:
+    """One line: the vehicle's K, tau and dead time per axis and which axes kept the base's."""
+
+    def four(v: tuple[float, ...], spec: str) -> str:
+        return "[" + ", ".join(format(x, spec) for x in v) + "]"
+
+    kept = [a for a in AXES if a not in {f.axis for f in fits}]
+    return (
+        f"vehicle (u, v, w, r): K {four(veh.gain, '.4g')}, tau {four(veh.tau_s, '.4g')} s, "
+        f"dead time delay_s {four(veh.delays, '.3f')} s (the controller compensates it)"
+        + (f"; {','.join(kept)} kept from {base.name}" if kept else "")
     )
 
 
@@ -428,34 +452,78 @@ def _error(msg: object) -> int:
 
 
 # -- the live path -------------------------------------------------------------------------------
+def _tlog_path(args: argparse.Namespace) -> tuple[str | None, bool]:
+    """Where the flight's .tlog goes, and whether it is a temporary file (removed after a fit).
+
+    ``--tlog PATH`` or ``--log-dir DIR`` (the bridge names it there); else next to ``--out``
+    (``my-quad.toml`` -> ``my-quad.tlog``), so the vehicle file's provenance exists; else (no
+    output file) a temporary file, removed after a successful fit and never named."""
+    if args.tlog is not None or args.log_dir is not None:
+        return args.tlog, False
+    if args.out is not None:
+        out = Path(args.out)
+        tlog = out.with_suffix(".tlog")
+        return str(tlog if tlog != out else out.with_name(out.name + ".tlog")), False
+    return str(Path(tempfile.mkdtemp(prefix="rti-nmpc-identify-")) / "identify-flight.tlog"), True
+
+
+def plan_for_dialects(
+    args: argparse.Namespace, speed: tuple[float, float, float, float]
+) -> tuple[Any, Any]:
+    """(plan, by_dialect) of the excitation: one plan when --box and --altitude are both given,
+    else a plan per autopilot (``--dialect`` or both), chosen once the heartbeat says which
+    (defaults: :data:`bridge.excite.DIALECT_DEFAULTS`). ValueError if a plan is impossible."""
+    from .excite import DialectPlan, dialect_defaults, plan_excitation
+
+    names = (args.dialect,) if args.dialect else ("ardupilot", "px4")
+    plans: dict[str, Any] = {}
+    for name in names:
+        box, alt = dialect_defaults(name, args.box, args.altitude)
+        try:
+            plan, notes = plan_excitation(
+                args.axes,
+                args.amplitude,
+                step_s=args.step,
+                hold_s=args.hold_s,
+                box_m=box,
+                speed_per_setpoint=speed,
+            )
+        except ValueError as exc:
+            if args.box is not None:
+                raise
+            raise ValueError(f"{exc} (on {name} the default --box is {box:g} m)") from None
+        if alt - box < 0.5:
+            raise ValueError(
+                f"--altitude {alt:g} - --box {box:g} is below 0.5 m"
+                + ("" if args.box is not None else f" (the {name} default box)")
+                + ": the box must stay above the ground; raise --altitude or shrink --box"
+            )
+        given = [o for o, v in (("--box", args.box), ("--altitude", args.altitude)) if v]
+        why = (
+            ""
+            if len(given) == 2
+            else f"{name} defaults{'; ' + ' and '.join(given) + ' given' if given else ''}"
+        )
+        plans[name] = DialectPlan(plan, alt, tuple(notes), why)
+    first = plans[names[0]]
+    if args.box is not None and args.altitude is not None:
+        return first, None  # the same everywhere: no choice to make after connecting
+    return first, plans
+
+
 def _fly_excitation(
     args: argparse.Namespace, base: Any, scale: tuple[float, float, float, float]
 ) -> tuple[int, str | None, Any, bool]:
     """Fly the excitation; (exit code, tlog path, (t_start, t_end) window, tlog is temporary)."""
-    from .excite import ExcitationFlight, plan_excitation
+    from .excite import ExcitationFlight
     from .runner import FlyOptions
 
     speed = tuple(float(k) / float(s) for k, s in zip(base.gain, scale, strict=True))
-    plan, notes = plan_excitation(
-        args.axes,
-        args.amplitude,
-        step_s=args.step,
-        hold_s=args.hold_s,
-        box_m=args.box,
-        speed_per_setpoint=speed,  # type: ignore[arg-type]
-    )
-    if args.altitude - args.box < 0.5:
-        raise ValueError(
-            f"--altitude {args.altitude:g} - --box {args.box:g} is below 0.5 m: the box must stay "
-            "above the ground; raise --altitude or shrink --box"
-        )
-    temp = args.tlog is None and args.log_dir is None
-    tlog = args.tlog
-    if temp:
-        tlog = str(Path(tempfile.mkdtemp(prefix="rti-nmpc-identify-")) / "identify-flight.tlog")
+    first, by_dialect = plan_for_dialects(args, speed)  # type: ignore[arg-type]
+    tlog, temp = _tlog_path(args)
     opts = FlyOptions(
         connect=args.connect,
-        takeoff_alt_m=args.altitude,
+        takeoff_alt_m=first.altitude_m,
         log_dir=args.log_dir,
         tlog_path=tlog,
         frame=args.frame,
@@ -463,9 +531,12 @@ def _fly_excitation(
         telemetry="odometry" if args.telemetry == "odometry" else "position",
         **link_options(args),
     )
-    flight = ExcitationFlight(opts, plan, replace(base, input_scale=scale))
-    for n in notes:
-        flight.say(n)
+    flight = ExcitationFlight(
+        opts, first.plan, replace(base, input_scale=scale), by_dialect=by_dialect
+    )
+    if by_dialect is None:
+        for n in first.notes:
+            flight.say(n)
     result = flight.run()
     path = result.files.get("tlog")
     if result.exit_code != 0 or flight.t0_vehicle_s is None:
@@ -477,7 +548,7 @@ def _fly_excitation(
             )
         return result.exit_code or 1, path, None, False
     t0 = float(flight.t0_vehicle_s)
-    return 0, path, (t0 - 0.5, t0 + plan.duration_s + 1.0), temp
+    return 0, path, (t0 - 0.5, t0 + flight.plan.duration_s + 1.0), temp
 
 
 # -- entry point -------------------------------------------------------------------------------
@@ -508,6 +579,8 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         return _error(exc)
     tmp_tlog = None
+    tlog: str | None = None
+    temp = False
     try:
         if args.connect is not None:
             code, tlog, window, temp = _fly_excitation(args, base, scale)
@@ -518,7 +591,12 @@ def run(args: argparse.Namespace) -> int:
             tmp_tlog = tlog if temp else None
             rec = read_any(tlog, target_system=args.target_system, telemetry=args.telemetry)
             data = resample(rec, dt=args.dt, window=window)
-            source = f"excitation flight ({Path(tlog).name})"
+            if temp:  # removed after the fit: do not name it
+                source = "excitation flight (its .tlog not kept: --tlog PATH or --out keeps it)"
+                data = replace(data, source=source)
+            else:
+                near = args.out is not None and Path(tlog).parent == Path(args.out).parent
+                source = f"excitation flight ({Path(tlog).name if near else tlog})"
         else:
             window = None
             if args.start is not None or args.end is not None:
@@ -569,7 +647,7 @@ def run(args: argparse.Namespace) -> int:
             "gain": list(veh.gain),
             "tau_s": list(veh.tau_s),
             "input_scale": list(veh.input_scale),
-            "delay_s": veh.delay_s,
+            "delay_s": list(veh.delays),
         },
     }
     if args.json_path:
@@ -593,6 +671,7 @@ def run(args: argparse.Namespace) -> int:
             f"axis {f.axis} refused{more}: {f.reason}; nothing written (fix the data{hint})"
         )
     assert veh is not None
+    print(f"[identify] {written_summary(veh, fits, base)}")
     text = veh.to_toml()
     if args.out:
         out = Path(args.out)
@@ -605,6 +684,8 @@ def run(args: argparse.Namespace) -> int:
         if back != veh:  # pragma: no cover - to_toml/from_toml are exact
             return _error(f"{out} does not read back as the identified vehicle")
         print(f"[identify] wrote {out}; fly it with: rti-nmpc fly --connect URL --vehicle {out}")
+        if args.connect is not None and tlog is not None and not temp:
+            print(f"[identify] the excitation flight's .tlog: {tlog}")
     else:
         print("[identify] vehicle (write it with --out FILE):")
         print(text, end="")

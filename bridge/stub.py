@@ -600,13 +600,17 @@ class PlantStub:
         if self.takeoff_target is not None:
             x = self.plant.state
             err = self.takeoff_target - float(x[2])
-            if abs(err) < 0.02 and abs(float(x[6])) < 0.1:
+            # complete within the bridge's own tolerance (max(0.1 m, 5 %)): with the gentle
+            # gain below the last 0.1 -> 0.02 m took ~2 s, and the setpoints the bridge sent
+            # meanwhile were ignored (not obeyed before the take-off completes)
+            if abs(err) < max(0.05, 0.025 * self.takeoff_target) and abs(float(x[6])) < 0.1:
                 self._event(f"takeoff complete at {float(x[2]):.2f} m")
                 self.takeoff_target = None
                 if self.is_px4:
                     self._enter_mode(dl.PX4_HOLD)
                 return np.zeros(4)
-            w = max(-cfg.takeoff_speed_m_s, min(cfg.takeoff_speed_m_s, 1.5 * err))
+            # gain 0.8 /s: well damped also behind a vehicle dead time of 0.3-0.5 s
+            w = max(-cfg.takeoff_speed_m_s, min(cfg.takeoff_speed_m_s, 0.8 * err))
             return np.array([0.0, 0.0, w, 0.0])
         if self.dialect.same_mode(self.mode, self.dialect.land_mode):
             return np.array([0.0, 0.0, -cfg.land_speed_m_s, 0.0])

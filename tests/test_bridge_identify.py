@@ -321,7 +321,7 @@ def test_cli_writes_a_vehicle_that_the_controller_flies(tlogs, tmp_path, capsys)
         assert f"  {a}: K = " in text
     assert "R^2" in text and "rms" in text and "samples over" in text
     veh = load_vehicle(str(out))
-    assert veh.name == "quad" and veh.delay_s == pytest.approx(DELAY, abs=0.02)
+    assert veh.name == "quad" and veh.delays == pytest.approx((DELAY,) * 4, abs=0.02)
     check_close(veh.gain, TRUE.gain, 0.03)
     check_close(veh.tau_s, TRUE.tau_s, 0.05)
     assert Vehicle.from_toml(out) == veh
@@ -358,6 +358,75 @@ def test_one_axis_log_is_refused_unless_axes_are_restricted(tlogs, tmp_path, cap
     base = load_vehicle("arducopter-sitl")
     assert veh.gain[0] == pytest.approx(TRUE.gain[0], rel=0.03)
     assert veh.gain[1:] == base.gain[1:] and veh.tau_s[1:] == base.tau_s[1:]
+
+
+# -- the dead time written to the vehicle file (issue 9) ----------------------------------------
+PER_AXIS_DELAY = (0.12, 0.2, 0.28, 0.16)  # s, u v w r: far enough apart to tell the axes apart
+
+
+def test_cli_writes_the_fitted_dead_time_per_axis(tmp_path, capsys):
+    """Each axis' fitted dead time goes into the vehicle file (ms), four numbers when they
+    differ; the JSON report and the description say the same."""
+    p = tmp_path / "delays.tlog"
+    synth_tlog(p, delay=PER_AXIS_DELAY, seed=6)
+    out, js = tmp_path / "v.toml", tmp_path / "v.json"
+    assert run_cli("--log", p, "--out", out, "--json", js) == 0
+    printed = capsys.readouterr().out
+    doc = json.loads(js.read_text())
+    fitted = [a["delay_s"] for a in doc["axes"]]
+    # the synthetic autopilot applies each setpoint 1 ms after it was logged
+    assert fitted == pytest.approx([d + 0.001 for d in PER_AXIS_DELAY], abs=0.01)
+    veh = load_vehicle(str(out))
+    assert veh.delays == tuple(round(d, 3) for d in fitted)  # the fit, rounded to the ms
+    assert all(abs(d * 1000 - round(d * 1000)) < 1e-9 for d in veh.delays)
+    line = next(x for x in out.read_text().splitlines() if x.startswith("delay_s"))
+    assert line == "delay_s = [" + ", ".join(repr(d) for d in veh.delays) + "]"
+    assert doc["vehicle"]["delay_s"] == list(veh.delays)
+    assert "median" not in veh.description and "delay 0.2" in veh.description
+    assert "dead time delay_s [" in printed and "the controller compensates it" in printed
+    # check_close on gains and time constants: the delay did not leak into tau
+    check_close(veh.gain, TRUE.gain, 0.03)
+    check_close(veh.tau_s, TRUE.tau_s, 0.05)
+
+
+def test_axes_not_identified_keep_the_base_dead_time(tlogs, tmp_path, capsys):
+    """--axes u: u gets the fitted K, tau and delay; v, w, r keep the base file's, delays too."""
+    base_file = tmp_path / "base.toml"
+    base = Vehicle(
+        "base", (1.0, 1.0, 1.0, 1.0), (0.5, 0.5, 0.3, 0.1), delay_s=(0.3, 0.31, 0.32, 0.33)
+    )
+    base_file.write_text(base.to_toml())
+    out = tmp_path / "v.toml"
+    code = run_cli("--log", tlogs["u_only"], "--axes", "u", "--vehicle", base_file, "--out", out)
+    assert code == 0, capsys.readouterr().err
+    assert "v,w,r kept from base" in capsys.readouterr().out
+    veh = load_vehicle(str(out))
+    assert veh.delays[0] == pytest.approx(DELAY, abs=0.02)  # as the other .tlog fits
+    assert veh.delays[1:] == base.delays[1:]
+    assert veh.gain[1:] == base.gain[1:] and veh.tau_s[1:] == base.tau_s[1:]
+    assert "v, w, r (K, tau, delay) kept from base" in veh.description
+
+
+def test_build_vehicle_rounds_to_ms_and_writes_one_number_when_equal(tmp_path):
+    from bridge.identify import AxisFit
+
+    base = load_vehicle("m100")
+    fits = [
+        AxisFit(a, True, "", gain=1.0 + i / 10, tau_s=0.5, delay_s=d, r2=0.99)
+        for i, (a, d) in enumerate(zip(AXES, (0.2496, 0.2504, 0.25, 0.24951), strict=True))
+    ]
+    veh = identify_cli.build_vehicle(fits, base, (1, 1, 1, 1), "q", "test")
+    assert veh.delays == (0.25, 0.25, 0.25, 0.25)
+    assert "\ndelay_s = 0.25\n" in veh.to_toml()
+    two = identify_cli.build_vehicle(fits[:2], base, (1, 1, 1, 1), "q", "test")
+    assert two.delays == (0.25, 0.25, *base.delays[2:])
+    mixed = [replace(f, delay_s=0.1234) if f.axis == "w" else f for f in fits]
+    veh = identify_cli.build_vehicle(mixed, base, (1, 1, 1, 1), "q", "test")
+    assert veh.delays == (0.25, 0.25, 0.123, 0.25)
+    assert "\ndelay_s = [0.25, 0.25, 0.123, 0.25]\n" in veh.to_toml()
+    f = tmp_path / "mixed.toml"
+    f.write_text(veh.to_toml())
+    assert Vehicle.from_toml(f) == veh and Vehicle.from_toml(f).delays == veh.delays
 
 
 def test_setpoints_without_yaw_rate_leave_r_unidentified(tmp_path, capsys):
@@ -568,3 +637,55 @@ def test_excitation_plan_fits_the_box():
     assert np.allclose(cmds.sum(axis=0) * 0.01, 0.0, atol=1e-6)
     with pytest.raises(ValueError, match="too small"):
         plan_excitation(AXES, (2.0,) * 4, box_m=1.0)
+
+
+def plan_args(**kw):
+    base = {
+        "dialect": None,
+        "box": None,
+        "altitude": None,
+        "axes": AXES,
+        "amplitude": (0.5,) * 4,
+        "step": 3.0,
+        "hold_s": 2.0,
+    }
+    return argparse.Namespace(**{**base, **kw})
+
+
+def test_excitation_defaults_depend_on_the_autopilot():
+    """No --box/--altitude: +/-3 m at 4 m on ArduPilot, +/-8 m at 9 m on PX4 (its position
+    estimate wanders by metres over the test); the choice is made once the heartbeat is in."""
+    speed = (1.0, 1.0, 1.0, 1.0)
+    first, by = identify_cli.plan_for_dialects(plan_args(), speed)
+    assert set(by) == {"ardupilot", "px4"} and first is by["ardupilot"]
+    assert (by["ardupilot"].plan.box_m, by["ardupilot"].altitude_m) == (3.0, 4.0)
+    assert (by["px4"].plan.box_m, by["px4"].altitude_m) == (8.0, 9.0)
+    assert "px4 defaults" in by["px4"].why
+    # --box alone: the altitude follows it (box + 1 m, at least the autopilot's default)
+    _, by = identify_cli.plan_for_dialects(plan_args(box=5.0), speed)
+    assert by["ardupilot"].altitude_m == 6.0 and by["px4"].altitude_m == 9.0
+    assert by["px4"].plan.box_m == 5.0 and "--box given" in by["px4"].why
+    # --dialect: only that one; both given: one plan, no choice after connecting
+    _, by = identify_cli.plan_for_dialects(plan_args(dialect="px4"), speed)
+    assert set(by) == {"px4"}
+    first, by = identify_cli.plan_for_dialects(plan_args(box=2.0, altitude=3.0), speed)
+    assert by is None and (first.plan.box_m, first.altitude_m) == (2.0, 3.0)
+    with pytest.raises(ValueError, match="below 0.5 m"):
+        identify_cli.plan_for_dialects(plan_args(box=4.0, altitude=4.0), speed)
+    with pytest.raises(ValueError, match="the px4 default box"):
+        identify_cli.plan_for_dialects(plan_args(altitude=5.0), speed)
+    with pytest.raises(ValueError, match="on ardupilot the default --box is 3 m"):
+        identify_cli.plan_for_dialects(plan_args(amplitude=(2.5,) * 4), speed)
+
+
+def test_shipped_arducopter_sitl_file_has_the_identified_dead_time():
+    """The built-in file was refitted with the dead time (shared/sitl/README.md: identify at
+    0.5 m/s found tau 0.43/0.41/0.22/0.09 s and delay 0.23/0.24/0.25/0.17 s); before, it held
+    the fit without one (tau 0.75 s) and a single "informational" 0.3 s."""
+    veh = load_vehicle("arducopter-sitl")
+    notes_tau, notes_delay = (0.43, 0.41, 0.22, 0.09), (0.23, 0.24, 0.25, 0.17)
+    for i in range(4):
+        assert veh.gain[i] == pytest.approx(1.0, abs=0.05)
+        assert veh.tau_s[i] == pytest.approx(notes_tau[i], abs=0.03)
+        assert veh.delays[i] == pytest.approx(notes_delay[i], abs=0.02)
+    assert len(set(veh.delays)) == 4 and veh.input_scale == (1.0, 1.0, 1.0, 1.0)

@@ -19,6 +19,7 @@ comes out up to a tick or two short (a real autopilot's clock does not stand sti
 from __future__ import annotations
 
 import io
+import itertools
 import json
 import threading
 import time
@@ -52,7 +53,9 @@ def check_fit(doc, plant, rel=0.05, delay=None):
     for a, k, t in zip(doc["axes"], gain, tau, strict=True):
         assert a["ok"], a
         assert a["gain"] == pytest.approx(k, rel=rel), (a["axis"], a["gain"], k)
-        assert a["tau_s"] == pytest.approx(t, rel=rel), (a["axis"], a["tau_s"], t)
+        # (within 5 %, or a quarter of the 20 ms telemetry period for the 0.09 s yaw lag of
+        # arducopter-sitl: 5 % of it is 4.6 ms)
+        assert a["tau_s"] == pytest.approx(t, rel=rel, abs=0.005), (a["axis"], a["tau_s"], t)
         assert a["r2"] > 0.98
         if delay is not None:
             # (the stub steps its clock in 10 ms ticks and the bridge samples it over a real
@@ -141,6 +144,83 @@ def test_identify_connect_recovers_the_stub(tmp_path, capsys):
     assert "K = " in cap.out and "R^2" in cap.out
 
 
+def test_identify_connect_writes_the_stubs_per_axis_dead_time(tmp_path, capsys):
+    """The stub's vehicle file gives a dead time per axis (the plant honours it, as
+    ``plant --vehicle FILE`` does): ``identify --connect`` with the ArduPilot defaults (no
+    --box/--altitude) finds each and writes it, in ms, into the vehicle file; the .tlog is
+    kept next to the output file and that is the one the report names."""
+    truth = Vehicle(
+        "delayed", (1.0, 1.0, 1.0, 1.0), (0.45, 0.42, 0.3, 0.2), delay_s=(0.1, 0.2, 0.3, 0.15)
+    )
+    plant = PlantConfig(vehicle=truth, noise_std=NOISE, seed=5)  # delay_s None: the vehicle's
+    assert plant.delays == truth.delays
+    out, js = tmp_path / "fitted.toml", tmp_path / "fit.json"
+    with fast_thread_switching():
+        stub = start_stub("ardupilot", None, speedup=5.0, plant=plant, ready_after_s=1.0)
+        try:
+            code = run_cli(
+                "--connect", f"udpout:{LOOPBACK}:{stub.local_port}", "--vehicle", "arducopter-sitl",
+                "--step", "2", "--hold", "1.5", "--heartbeat-timeout", "5",
+                "--out", out, "--json", js,
+            )  # fmt: skip
+        finally:
+            stub.stop()
+    cap = capsys.readouterr()
+    assert code == 0, cap.err[-3000:]
+    assert "ardupilot: box +/-3 m, altitude 4 m (ardupilot defaults)" in cap.err
+    doc = json.loads(js.read_text())
+    check_fit(doc, replace(plant, vehicle=truth))
+    fitted = [a["delay_s"] for a in doc["axes"]]
+    for axis, got, want in zip(AXES, fitted, truth.delays, strict=True):
+        assert got == pytest.approx(want, abs=0.045), axis  # the stub's 10 ms ticks
+    veh = load_vehicle(str(out))
+    assert veh.delays == tuple(round(d, 3) for d in fitted)
+    assert "delay_s = [" in out.read_text()
+    tlog = tmp_path / "fitted.tlog"
+    assert tlog.is_file() and tlog.stat().st_size > 10_000
+    assert "excitation flight (fitted.tlog)" in veh.description
+    assert f"the excitation flight's .tlog: {tlog}" in cap.out
+    assert "rti-nmpc-identify-" not in cap.out + cap.err
+
+
+def test_identify_connect_on_px4_defaults_climb_progress_and_no_temporary_tlog_named(
+    monkeypatch, capsys
+):
+    """PX4 without --box/--altitude: +/-8 m at 9 m (chosen from the heartbeat); the climb by
+    velocity setpoints reports its progress, rate-limited; without --out or --tlog the .tlog is
+    temporary, so the report does not name it (and it is gone afterwards)."""
+    from bridge import runner
+
+    monkeypatch.setattr(runner, "CLIMB_REPORT_EVERY_S", 0.1)  # wall s (the stub runs at x5)
+    base = load_vehicle("arducopter-sitl")
+    plant = PlantConfig(vehicle=base, noise_std=NOISE, seed=3)
+    with fast_thread_switching():
+        stub = start_stub("px4", None, speedup=5.0, plant=plant, ready_after_s=1.0)
+        try:
+            t0 = time.monotonic()
+            code = run_cli(
+                "--connect", f"udpout:{LOOPBACK}:{stub.local_port}", "--vehicle", "arducopter-sitl",
+                "--axes", "r", "--step", "2", "--hold", "1", "--heartbeat-timeout", "5",
+            )  # fmt: skip
+            wall = time.monotonic() - t0
+        finally:
+            stub.stop()
+    cap = capsys.readouterr()
+    assert code == 0, cap.err[-3000:]
+    assert "px4: box +/-8 m, altitude 9 m (px4 defaults)" in cap.err
+    climb = [ln for ln in cap.err.splitlines() if "] climbing: " in ln]
+    alts = [float(ln.split("climbing: ")[1].split(" m of 9 m")[0]) for ln in climb]
+    assert len(alts) >= 3 and alts[-1] > alts[0] + 3.0  # it said how the climb went
+    stamps = [float(ln.split("[fly")[1].split("s]")[0]) for ln in climb]
+    assert all(b - a >= 0.1 - 1e-3 for a, b in itertools.pairwise(stamps))  # rate-limited
+    assert len(climb) <= wall / 0.1 + 1
+    took_off = [e for _, e in stub.events if "OFFBOARD" in e]
+    assert took_off, stub.events
+    assert "not kept" in cap.out and ".tlog" not in cap.out.replace("its .tlog not kept", "")
+    assert "rti-nmpc-identify-" not in cap.out + cap.err
+    assert "delay_s = " in cap.out  # the vehicle printed, with the fitted r dead time
+
+
 def test_identify_log_of_a_bridge_tlog_px4_body_frame_odometry(tmp_path, capsys):
     """The log path on a .tlog the bridge recorded: PX4 stub, BODY_NED setpoints, ODOMETRY."""
     base = load_vehicle("arducopter-sitl")
@@ -221,7 +301,12 @@ def test_excitation_aborts_when_it_leaves_the_box(tmp_path, capsys):
     i_last_move = max(i for i, s in enumerate(sps) if abs(s.vx) + abs(s.vy) > 1e-9)
     after = [s for s in sps[i_last_move + 1 :] if s.t_s <= t_land]
     assert len(after) >= 5 and all(s.vx == s.vy == s.vz == s.yaw_rate == 0 for s in after)
-    assert max(abs(stub.state[0]), abs(stub.state[1])) < 2.0 + 0.6  # braked near the edge
+    # braked near the edge: after the breach (seen within a sample, 0.1 s, plus the telemetry
+    # age) the vehicle goes on at most at its step speed for its dead time, then decays with tau
+    tv = plant.true_vehicle
+    speed = 0.5 * tv.gain[0]  # the u step (0.5 m/s) times the true gain, m/s
+    overshoot = speed * (0.1 + 0.05 + plant.delays[0] + tv.tau_s[0])
+    assert max(abs(stub.state[0]), abs(stub.state[1])) < 2.0 + overshoot
 
 
 @pytest.mark.parametrize("fault", ["mode", "stale"])
@@ -240,7 +325,7 @@ def test_excitation_faults_are_handled_like_the_bridge(tmp_path, fault):
                 stub.pause_telemetry(1.0)
 
     result, stub = excite(
-        "ardupilot", plant, base, plan, tmp_path / "f.tlog", speedup=20.0, during=inject
+        "ardupilot", plant, base, plan, tmp_path / "f.tlog", speedup=8.0, during=inject
     )
     if fault == "mode":
         assert result.exit_code == 3 and "left GUIDED during the excitation" in result.message
@@ -252,6 +337,8 @@ def test_excitation_faults_are_handled_like_the_bridge(tmp_path, fault):
         assert result.exit_code == 6 and "telemetry is" in result.message
         assert "mode GUIDED -> LAND" in [e for _, e in stub.events]
         t_pause = next(t for t, e in stub.events if "telemetry paused" in e)
-        moving = [s for s in stub.setpoints if s.t_s > t_pause + 0.3 and abs(s.vx) + abs(s.vy) > 0]
+        # stale after 0.25 s of vehicle time; up to ~40 ms of wall latency on a loaded machine
+        # is another 0.3 s at x8
+        moving = [s for s in stub.setpoints if s.t_s > t_pause + 0.6 and abs(s.vx) + abs(s.vy) > 0]
         assert not moving
     assert len(result.log) >= 20  # the samples flown before the fault are kept

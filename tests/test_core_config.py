@@ -74,4 +74,4 @@ def test_vehicle_validation_and_toml(tmp_path):
     p.write_text(v.to_toml())
     assert load_vehicle(p) == v
     assert load_vehicle("m100") == Vehicle.m100()
-    assert load_vehicle("arducopter-sitl").tau_s[3] == 0.23
+    assert load_vehicle("arducopter-sitl").tau_s[3] == 0.092  # the refitted file (issue 9)
