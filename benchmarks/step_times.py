@@ -27,6 +27,13 @@ def main() -> None:
         help="also time the arducopter-sitl vehicle with S s of dead time, compensated, against "
         "the same vehicle without dead time or compensation (same process, interleaved)",
     )
+    ap.add_argument(
+        "--disturbance",
+        choices=("velocity", "model"),
+        default=None,
+        help="also time the disturbance estimator (offset-free tracking) in this mode against "
+        "the same controller with it off (same process)",
+    )
     args = ap.parse_args()
     from rti_nmpc import NmpcConfig, load_vehicle
 
@@ -44,6 +51,15 @@ def main() -> None:
                     "plant_delay_s": args.dead_time,
                 },
             ),
+        ]
+    if args.disturbance:
+        runs = [
+            (
+                f"{lb + ', ' if lb else ''}estimator {mode}",
+                {**kw, "config": kw.get("config", cfg).with_(disturbance=mode)},
+            )
+            for lb, kw in runs
+            for mode in ("off", args.disturbance)
         ]
     print(f"{'N':>3} {'phase':>12} {'median':>8} {'p90':>8} {'p99':>8} {'max':>8}   (ms)")
     for n, (label, kw) in ((int(v), r) for v in args.horizons.split(",") for r in runs):

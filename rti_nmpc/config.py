@@ -18,6 +18,7 @@ InputCostAbout = Literal["zero", "reference"]
 RowEvaluation = Literal["predicted", "measured"]
 Kernels = Literal["auto", "numba", "numpy"]
 DeadTimeSetting = float | Literal["auto", "off"]
+DisturbanceModel = Literal["off", "velocity", "model"]
 
 
 #: the paper's weights (SPEC section 4): Q on [x, y, z, psi, u, v, w, r] and R
@@ -149,11 +150,24 @@ WEIGHT_PROFILES: dict[str, dict[str, Any]] = {
         "r_diag": (10.0, 10.0, 10.0, 10.0),
         "input_cost_about": "reference",
         # the saturated start (the vehicle far from the path, the row active) can need more
-        # ADMM iterations than the paper's 400; the time limit still bounds a solve (20 ms)
-        "osqp": OsqpSettings(max_iter=4000),
+        # ADMM iterations than the paper's 400; the time limit still bounds a solve (50 ms, half
+        # the sample: on a loaded flight computer 20 ms cut solves short)
+        "osqp": OsqpSettings(max_iter=4000, time_limit_s=0.05),
         # ... and when even that is cut short by the time limit, a nearly feasible iterate
         # (primal residual <= 1e-2, about 10x that of a solved QP) is applied, not the fallback
         "inexact_prim_res": 1e-2,
+        # the row's coefficients at the measured (dead-time predicted) state, not the guess's:
+        # with a model as far off as PX4 SIH's (drift, weak fit) the first-order corrected
+        # "predicted" row made u and v chatter between +-1 (78 % saturated); measured: 3 %
+        "stability_row": "measured",
+        # offset-free tracking (rti_nmpc.disturbance): a real vehicle flies in wind and drifts.
+        # The kinematic estimate: the "model" one follows a dead-time error (circle-arducopter,
+        # plant 0.15 s, model 0.3 s: saturation 0.33 at 1 rad/s). 3 rad/s follows PX4 SIH's
+        # drift (circle tail 0.19 m off, 0.09-0.12 m at 1 rad/s, 0.05-0.07 m at 3; a 0.5 s
+        # baseline: 0.07-0.09 m). Its price is noise: offline, lemniscate-arducopter's white
+        # 5 mm / 1 cm/s raise mean |du| by 42 % (on PX4 SIH: -7 %; ArduCopter SITL: +0.004-0.007)
+        "disturbance": "velocity",
+        "disturbance_bandwidth_rad_s": 3.0,
     },
 }
 
@@ -205,6 +219,22 @@ class NmpcConfig:
             of seconds that delay on every axis. With a dead time the measured state is
             predicted over it with the commands in flight, and the problem (QP, stability
             row, fallback) is posed at that predicted state and the time it refers to.
+        disturbance: offset-free tracking (see :mod:`rti_nmpc.disturbance`): ``"off"`` (the
+            paper's model), or an inertial velocity offset d on ``[x, y, z, psi]`` estimated
+            each sample from the one-step prediction error and used by the dead-time
+            prediction, the QP's dynamics, the stability row (1d) and the LBSC law; the error
+            is that of the measured kinematics (``"velocity"``: converges to the wind, blind to
+            model error, insensitive to a dead-time error) or of the whole model with the
+            commands in flight (``"model"``: also absorbs a gain error, follows a dead-time
+            error).
+        disturbance_bandwidth_rad_s: the estimator's bandwidth omega, rad/s (the estimate
+            settles as ``exp(-omega t)``; higher also passes more measurement noise).
+        disturbance_max_m_s: saturation of each component of the estimate (m/s on x, y, z;
+            the same number in rad/s on the yaw).
+        disturbance_window_s: baseline of the ``"velocity"`` estimate's prediction error, s
+            (0: one sample). Longer averages the measurement noise (its scatter in d falls
+            about as the square root of the number of samples) and delays the estimate by half
+            the baseline.
         kernels: hot-path implementation: ``"numba"`` (compiled, needs the ``fast`` extra),
             ``"numpy"`` (vectorized numpy), ``"auto"`` (numba when installed). Same numbers.
         osqp: solver settings.
@@ -231,6 +261,10 @@ class NmpcConfig:
     model_substeps: int = 1
     inexact_prim_res: float = 0.0
     dead_time: DeadTimeSetting = "auto"
+    disturbance: DisturbanceModel = "off"
+    disturbance_bandwidth_rad_s: float = 2.0
+    disturbance_max_m_s: float = 1.0
+    disturbance_window_s: float = 0.0
     kernels: Kernels = "auto"
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
@@ -279,6 +313,27 @@ class NmpcConfig:
             if v > 5.0:
                 raise ConfigError("dead_time", v, "a dead time over 5 s is not supported")
             object.__setattr__(self, "dead_time", v)
+        if self.disturbance not in ("off", "velocity", "model"):
+            raise ConfigError("disturbance", self.disturbance, "use 'off', 'velocity' or 'model'")
+        object.__setattr__(
+            self,
+            "disturbance_bandwidth_rad_s",
+            _positive("disturbance_bandwidth_rad_s", self.disturbance_bandwidth_rad_s),
+        )
+        if self.disturbance_bandwidth_rad_s > 0.5 * math.pi / self.dt_s:
+            raise ConfigError(
+                "disturbance_bandwidth_rad_s",
+                self.disturbance_bandwidth_rad_s,
+                f"must be at most a quarter of the sampling rate, pi / (2 dt_s) = "
+                f"{0.5 * math.pi / self.dt_s:.3g} rad/s",
+            )
+        object.__setattr__(
+            self, "disturbance_max_m_s", _positive("disturbance_max_m_s", self.disturbance_max_m_s)
+        )
+        w = _positive("disturbance_window_s", self.disturbance_window_s, allow_zero=True)
+        if w > 5.0:
+            raise ConfigError("disturbance_window_s", w, "a baseline over 5 s is not supported")
+        object.__setattr__(self, "disturbance_window_s", w)
         if self.kernels not in ("auto", "numba", "numpy"):
             raise ConfigError("kernels", self.kernels, "use 'auto', 'numba' or 'numpy'")
         if self.kernels == "numba":

@@ -14,7 +14,8 @@ The controllers handle this as a Smith-predictor-like state prediction:
    at every ``sigma_j + d_i`` (a command's arrival on an axis), so any delay, including
    fractions of a sample, is exact: within a piece the velocities, ``z`` and ``psi`` are the
    closed-form solution of the linear part, and ``x``, ``y`` a Gauss-Legendre quadrature
-   (order 6 on sub-intervals of at most ``dt / 5``) of ``R(psi) [u, v]``.
+   (order 6 on sub-intervals of at most ``dt / 2``; 3.5e-10 m from a 400-step RK4 over
+   0.45 s) of ``R(psi) [u, v]``.
 2. The controller solves its problem at ``x_hat`` with the reference taken at ``t + D``, the
    time the new command starts to act (for equal delays; see below).
 
@@ -25,9 +26,10 @@ command held where there is none (LBSC). That part is exact only when the plan d
 and in the problem the new command then acts from ``t + D`` instead of ``t + d_i`` on that axis,
 a residual model error of ``D - d_i``.
 
-What is left uncompensated: model error over the dead time (gain, time constant, wind), and
-delay misestimation. The prediction is open loop over ``D``: a disturbance enters the state
-estimate only through the next measurement.
+What is left uncompensated: model error over the dead time (gain, time constant), and delay
+misestimation. The prediction is open loop over ``D``; an inertial velocity offset (wind) enters
+it through the disturbance estimate when that is on (``dist``, :mod:`rti_nmpc.disturbance`),
+else only through the next measurement.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from .vehicle import Vehicle
 Array = NDArray[np.float64]
 
 #: quadrature sub-intervals per sample period for x and y (the rest is closed form)
-SUBSTEPS_PER_SAMPLE = 5
+SUBSTEPS_PER_SAMPLE = 2
 
 
 @jit_kernel
@@ -78,10 +80,12 @@ def predict_kernel(
     dt,
     s_diag,
     f_diag,
+    dist,
     out,
 ):
     """``out = x(t_now + horizon_s)`` from ``x(t_now)`` under the delayed commands (see the
-    module docstring). Returns the number of pieces integrated."""
+    module docstring) and the inertial velocity disturbance ``dist`` (4,) on ``[x, y, z, psi]``
+    (m/s, rad/s; :mod:`rti_nmpc.disturbance`). Returns the number of pieces integrated."""
     for j in range(8):
         out[j] = x[j]
     if horizon_s <= 0.0:
@@ -130,19 +134,20 @@ def predict_kernel(
             u[i] = _command_at(
                 mid - delays[i], t_now, sent_t, sent_u, n_sent, plan_u, plan_t0, n_plan, dt, i
             )
-        _piece(out, u, span, s_diag, f_diag, max(1, math.ceil(span / h_max - 1e-9)), work)
+        _piece(out, u, span, s_diag, f_diag, dist, max(1, math.ceil(span / h_max - 1e-9)), work)
         pieces += 1
     return pieces
 
 
 @jit_kernel
-def _piece(x, u, span, s_diag, f_diag, n_sub, work):
+def _piece(x, u, span, s_diag, f_diag, dist, n_sub, work):
     """Advance ``x`` in place over ``span`` s at the constant input ``u``.
 
     Exact for the linear part: per axis ``v_i(s) = v_inf + (v_i0 - v_inf) e^(-s/tau_i)`` with
     ``v_inf = K_i u_i`` and ``z``, ``psi`` their integrals; ``x`` and ``y`` integrate
     ``R(psi(s)) [u(s), v(s)]`` with 3-point Gauss-Legendre on ``n_sub`` sub-intervals (order 6;
-    the integrand is smooth). ``work``: scratch of 12 floats."""
+    the integrand is smooth). The inertial disturbance ``dist`` (4,) adds ``dist * s`` to
+    ``x, y, z, psi`` (and its yaw part turns ``R(psi(s))``). ``work``: scratch of 12 floats."""
     tau = work[0:4]
     vinf = work[4:8]
     v0 = work[8:12]
@@ -168,15 +173,17 @@ def _piece(x, u, span, s_diag, f_diag, n_sub, work):
             e1 = math.exp(-sg / tau[1])
             ub = vinf[0] + (v0[0] - vinf[0]) * e0
             vb = vinf[1] + (v0[1] - vinf[1]) * e1
-            psi = psi0 + vinf[3] * sg - (v0[3] - vinf[3]) * tau[3] * math.expm1(-sg / tau[3])
+            psi = psi0 + (vinf[3] + dist[3]) * sg
+            psi -= (v0[3] - vinf[3]) * tau[3] * math.expm1(-sg / tau[3])
             cs = math.cos(psi)
             sn = math.sin(psi)
             dx += w * (cs * ub - sn * vb)
             dy += w * (sn * ub + cs * vb)
-    x[0] += 0.5 * h * dx
-    x[1] += 0.5 * h * dy
-    x[2] += vinf[2] * span - (v0[2] - vinf[2]) * tau[2] * math.expm1(-span / tau[2])
-    x[3] = psi0 + vinf[3] * span - (v0[3] - vinf[3]) * tau[3] * math.expm1(-span / tau[3])
+    x[0] += 0.5 * h * dx + dist[0] * span
+    x[1] += 0.5 * h * dy + dist[1] * span
+    x[2] += (vinf[2] + dist[2]) * span - (v0[2] - vinf[2]) * tau[2] * math.expm1(-span / tau[2])
+    x[3] = psi0 + (vinf[3] + dist[3]) * span
+    x[3] -= (v0[3] - vinf[3]) * tau[3] * math.expm1(-span / tau[3])
     for i in range(4):
         x[4 + i] = vinf[i] + (v0[i] - vinf[i]) * math.exp(-span / tau[i])
 
@@ -222,6 +229,7 @@ class DeadTime:
         self._n_plan = 0
         self._plan_t0 = 0.0
         self._out = np.zeros(8)
+        self._zero4 = np.zeros(4)
 
     @property
     def active(self) -> bool:
@@ -254,9 +262,10 @@ class DeadTime:
         else:
             self._n_plan = 0
 
-    def predict(self, x: Array, t: float) -> Array:
+    def predict(self, x: Array, t: float, dist: Array | None = None) -> Array:
         """The state at ``t + shift_s`` predicted from the measurement ``x`` (8,) at ``t``
-        (a new array; the input is not modified)."""
+        (a new array; the input is not modified), with the inertial velocity disturbance
+        ``dist`` (4,: m/s on x, y, z, rad/s on psi; None: none) over the dead time."""
         predict_kernel(
             x,
             t,
@@ -271,13 +280,15 @@ class DeadTime:
             self.dt_s,
             self._s,
             self._f,
+            self._zero4 if dist is None else dist,
             self._out,
         )
         return self._out.copy()
 
-    def advance(self, x: Array, t: float, span_s: float) -> Array:
+    def advance(self, x: Array, t: float, span_s: float, dist: Array | None = None) -> Array:
         """The state at ``t + span_s`` from ``x`` at ``t`` under the recorded commands only
-        (a delayed plant of the nominal model, for benchmarks and tests)."""
+        (a delayed plant of the nominal model, for benchmarks and tests; the disturbance
+        estimator's one-step prediction), with the inertial disturbance ``dist`` (4,)."""
         predict_kernel(
             x,
             t,
@@ -292,6 +303,7 @@ class DeadTime:
             self.dt_s,
             self._s,
             self._f,
+            self._zero4 if dist is None else dist,
             self._out,
         )
         return self._out.copy()

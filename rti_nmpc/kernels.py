@@ -52,11 +52,14 @@ def linearize_into(
     hi,
     row0,
     nxt,
+    dist,
+    dt,
 ):
     """Structured RK4 linearization of every interval (see ``StructuredRk4``), written
     straight into the QP: ``ax[var_pos[i, k]] = -J_i[var_row[k], var_col[k]]`` for the x/y
-    rows, the affine terms ``c_i`` into ``lo``/``hi`` rows ``row0 + 8 i (+1)``, and
-    ``f_d(x_i, u_i)`` into ``nxt[i]``."""
+    rows, the affine terms ``c_i`` into ``lo``/``hi`` rows ``row0 + 8 i + 0..3``, and
+    ``f_d(x_i, u_i)`` into ``nxt[i]``. The inertial disturbance estimate ``dist`` (4,) adds
+    ``dt * dist`` to ``f_d`` and ``c_i`` on the rows x, y, z, psi (zero: the nominal model)."""
     n = u_guess.shape[0]
     ns = beta.shape[0]
     z = np.empty(12)
@@ -101,18 +104,38 @@ def linearize_into(
             for j in range(12):
                 jx[j] += b * (c * d_u[s, j] - sn * d_v[s, j] - ky * d_psi[s, j])
                 jy[j] += b * (sn * d_u[s, j] + c * d_v[s, j] + kx * d_psi[s, j])
-        nxt[i, 0] += dx
-        nxt[i, 1] += dy
+        nxt[i, 0] += dx + dt * dist[0]
+        nxt[i, 1] += dy + dt * dist[1]
+        nxt[i, 2] += dt * dist[2]
+        nxt[i, 3] += dt * dist[3]
         for k in range(var_pos.shape[1]):
             col = var_col[k]
             if var_row[k] == 0:
                 ax[var_pos[i, k]] = -jx[col]
             else:
                 ax[var_pos[i, k]] = -jy[col]
+        cx += dt * dist[0]
+        cy += dt * dist[1]
         lo[row0 + 8 * i] = cx
         hi[row0 + 8 * i] = cx
         lo[row0 + 8 * i + 1] = cy
         hi[row0 + 8 * i + 1] = cy
+        lo[row0 + 8 * i + 2] = dt * dist[2]
+        hi[row0 + 8 * i + 2] = dt * dist[2]
+        lo[row0 + 8 * i + 3] = dt * dist[3]
+        hi[row0 + 8 * i + 3] = dt * dist[3]
+
+
+@_jit
+def _ref_with_dist(x, eta_r_dot, eta_r_ddot, dist, erd, erdd):
+    """Compiled :func:`rti_nmpc.lyapunov.with_disturbance` into ``erd``, ``erdd`` (4,)."""
+    c = math.cos(x[3])
+    s = math.sin(x[3])
+    for j in range(4):
+        erd[j] = eta_r_dot[j] - dist[j]
+        erdd[j] = eta_r_ddot[j]
+    erdd[0] += dist[3] * (s * x[4] + c * x[5])
+    erdd[1] -= dist[3] * (c * x[4] - s * x[5])
 
 
 @_jit
@@ -212,7 +235,9 @@ def warm_up() -> None:
     hi = np.zeros(m)
     f4 = np.ones(4)
     v4 = np.zeros(4)
-    linearize_into(x, u, d, d, d, v4, lin, pos, rows, rows, ax, lo, hi, 8, np.zeros((n, 8)))
+    linearize_into(
+        x, u, d, d, d, v4, lin, pos, rows, rows, ax, lo, hi, 8, np.zeros((n, 8)), v4, 0.1
+    )
     row_kernel(np.zeros(8), v4, v4, v4, f4, f4, 0.45, 1.0, np.zeros(4), np.zeros(4))
     project_kernel(v4, f4, -1.0, 1.0, np.zeros(4))
     set_x0_kernel(np.zeros(8), np.ones(8), lo, hi, lo.copy(), hi.copy())
@@ -268,6 +293,8 @@ def warm_up() -> None:
         np.zeros((n, 8)),
         30,
         1.0,
+        v4,
+        0.1,
     )
     feedback_kernel(
         np.zeros(8),
@@ -299,6 +326,7 @@ def warm_up() -> None:
         np.zeros(8),
         np.zeros(4),
         np.zeros(4),
+        v4,
     )
     post_kernel(
         np.zeros(nz),
@@ -380,6 +408,8 @@ def prepare_kernel(
     nxt,
     row_stab,
     u_max,
+    dist,
+    dt,
 ):
     """The whole preparation phase in one call: shift the guess (and duals) one stage, put
     the reference window on the guess's yaw branch, fill ``q`` (``q_u``: the input part per
@@ -389,6 +419,9 @@ def prepare_kernel(
 
     ``x_0`` and the row's bounds are set for the predicted state (``row_stab + 1`` is the
     slack's row).
+
+    ``dist`` (4,): the inertial disturbance estimate (the dynamics get ``dt * dist``, the row
+    the reference velocity ``eta_r_dot - dist``; zeros: the nominal model).
 
     Returns ``(yaw_branch, row_scale, row_l1)``: the 2 pi multiple added to the window's
     yaw, ``1/|a_hat|`` (0 if the row vanishes) and ``|a_hat|_1``."""
@@ -433,6 +466,8 @@ def prepare_kernel(
         hi,
         8,
         nxt,
+        dist,
+        dt,
     )
     if do_shift:
         for j in range(8):
@@ -445,12 +480,15 @@ def prepare_kernel(
         for j in range(4):
             er[j] = ref_state[k0, j]
         er[3] += two_pi * m
+        erd = np.empty(4)
+        erdd = np.empty(4)
+        _ref_with_dist(x_guess[0], ref_eta_dot[k0], ref_eta_ddot[k0], dist, erd, erdd)
         h = np.empty(4)
         b_hat, _, _ = row_kernel(
             x_guess[0],
             er,
-            ref_eta_dot[k0],
-            ref_eta_ddot[k0],
+            erd,
+            erdd,
             s_diag,
             f_diag,
             alpha1,
@@ -530,11 +568,13 @@ def feedback_kernel(
     xa,
     a,
     h,
+    dist,
 ):
     """Feedback phase before the solve: the measured state on the guess's yaw branch (``xa``),
     the stability row at it (``a``, ``h``), its closed-form feasibility, the first-order
     corrected right-hand side of the predicted row, and the bound vectors (unscaled and
-    scaled) for ``x_0`` and the row. ``policy``: 0 soften, 1 fallback, 2 drop.
+    scaled) for ``x_0`` and the row. ``policy``: 0 soften, 1 fallback, 2 drop. ``dist`` (4,):
+    the inertial disturbance estimate (the row sees the reference velocity ``eta_r_dot - dist``).
 
     Returns ``(b, V, vdot_lbsc, feasible, softened, fallback, |a|_1)``."""
     two_pi = 2.0 * math.pi
@@ -546,9 +586,10 @@ def feedback_kernel(
     for j in range(4):
         er[j] = ref_state[k0, j]
     er[3] += two_pi * yaw_branch
-    b, v, vdl = row_kernel(
-        xa, er, ref_eta_dot[k0], ref_eta_ddot[k0], s_diag, f_diag, alpha1, alpha2, a, h
-    )
+    erd = np.empty(4)
+    erdd = np.empty(4)
+    _ref_with_dist(xa, ref_eta_dot[k0], ref_eta_ddot[k0], dist, erd, erdd)
+    b, v, vdl = row_kernel(xa, er, erd, erdd, s_diag, f_diag, alpha1, alpha2, a, h)
     l1 = 0.0
     corr = 0.0
     for j in range(4):

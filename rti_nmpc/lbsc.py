@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 from . import lyapunov
 from .config import NmpcConfig
 from .deadtime import DeadTime, resolve_delays
+from .disturbance import DisturbanceEstimator
 from .reference import Reference, ReferenceSamples
 from .result import Fallback, StabilityInfo, Status, StepResult, Timing
 from .vehicle import Vehicle
@@ -42,6 +43,16 @@ class LbscController:
         self.dead_time = DeadTime(
             vehicle, resolve_delays(self.config.dead_time, vehicle), self.config.dt_s
         )
+        cfg = self.config
+        self._dist_on = cfg.disturbance != "off"
+        self.disturbance = DisturbanceEstimator(
+            self.dead_time,
+            cfg.dt_s,
+            cfg.disturbance_bandwidth_rad_s,
+            cfg.disturbance_max_m_s,
+            "model" if cfg.disturbance == "model" else "velocity",
+            cfg.disturbance_window_s,
+        )
 
     def _sample(self, t: float) -> tuple[ReferenceSamples, int]:
         """The reference at ``t``: a row of a cached grid when ``t`` is on it (the yaw branch
@@ -60,23 +71,33 @@ class LbscController:
         """Forget the cached reference, the counters and the commands in flight."""
         self._cache = None
         self.dead_time.reset()
+        self.disturbance.reset()
         self.saturated_steps = self.steps = 0
 
-    def note_sent(self, u: Array, t: float) -> None:
-        """Tell the controller that ``u`` (4,), not its own command, was sent at ``t`` (s)."""
+    def note_sent(self, u: Array, t: float, holding: bool = False) -> None:
+        """Tell the controller that ``u`` (4,), not its own command, was sent at ``t`` (s);
+        ``holding``: the vehicle holds (zero-velocity hold, on the ground): the disturbance
+        estimate is reset."""
         self.dead_time.record(np.asarray(u, dtype=float), t)
+        if holding:
+            self.disturbance.reset()
 
     def step(self, x: Array, t: float) -> StepResult:
         """Saturated h(x) at the measured state ``x`` (8,) and time ``t`` (s).
 
         With a dead time ``D`` (``config.dead_time``), h is evaluated at the state predicted
-        to ``t + D`` with the commands in flight and the reference at ``t + D``."""
+        to ``t + D`` with the commands in flight and the reference at ``t + D``. With the
+        disturbance estimator on, ``x`` updates the estimate d first and the prediction and h
+        use the model with d (:mod:`rti_nmpc.disturbance`)."""
         t0 = time.perf_counter()
         xa = np.asarray(x, dtype=float)
-        if not self.dead_time.active:
+        if not self.dead_time.active and not self._dist_on:
             return self._step_at(xa, t, t0)
+        if self._dist_on:
+            self.disturbance.update(xa, t)
         valid = xa.shape == (8,) and bool(np.all(np.isfinite(xa)))
-        xp = self.dead_time.predict(xa, t) if valid else xa
+        dist = self.disturbance.estimate
+        xp = self.dead_time.predict(xa, t, dist) if valid and self.dead_time.active else xa
         res = self._step_at(xp, t + self.dead_time.shift_s, t0)
         self.dead_time.record(res.u0, t)
         return res
@@ -100,11 +121,14 @@ class LbscController:
                 t,
             )
         ref, k = self._sample(t)
+        erd, erdd = ref.eta_dot[k], ref.eta_ddot[k]
+        if self._dist_on:
+            erd, erdd = lyapunov.with_disturbance(xa, erd, erdd, self.disturbance.estimate)
         lt = lyapunov.terms(
             xa,
             ref.state[k, :4].copy(),
-            ref.eta_dot[k],
-            ref.eta_ddot[k],
+            erd,
+            erdd,
             self._s,
             self._f,
             cfg.alpha1,
@@ -118,6 +142,7 @@ class LbscController:
         vd_l = -cfg.alpha1 * float(lt.z1 @ lt.z1) - cfg.alpha2 * float(lt.z2 @ lt.z2)
         dt = time.perf_counter() - t0
         stab = StabilityInfo(False, not saturated, False, False, False, lt.value, vd, vd_l)
+        dist = self.disturbance.estimate.copy() if self._dist_on else None
         return StepResult(
-            u, Status.LBSC, Fallback.NONE, None, None, 0, 0, Timing(0.0, dt, dt), stab, t
+            u, Status.LBSC, Fallback.NONE, None, None, 0, 0, Timing(0.0, dt, dt), stab, t, dist
         )

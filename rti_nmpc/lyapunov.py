@@ -74,6 +74,23 @@ def terms(
     return LyapunovTerms(z1, z2, mu, value, h)
 
 
+def with_disturbance(
+    x: Array, eta_r_dot: Array, eta_r_ddot: Array, d: Array
+) -> tuple[Array, Array]:
+    """The reference derivatives that make :func:`terms` those of the model with the inertial
+    velocity offset ``d`` (4,; rti_nmpc.disturbance), ``eta_dot = R(psi) v_b + d``.
+
+    ``z1_dot = (eta_r_dot - d) - R v_b``, so ``eta_r_dot - d`` takes the place of
+    ``eta_r_dot``; and ``psi_dot = r + d_psi`` turns ``R``: ``R_dot v_b = (r + d_psi) dR/dpsi
+    v_b``, the extra ``d_psi dR/dpsi v_b`` moved into ``eta_r_ddot``. Exact for a constant d."""
+    c, s = math.cos(float(x[3])), math.sin(float(x[3]))
+    u, v = float(x[4]), float(x[5])
+    dd = eta_r_ddot.copy()
+    dd[0] += d[3] * (s * u + c * v)
+    dd[1] -= d[3] * (c * u - s * v)
+    return eta_r_dot - d, dd
+
+
 def vdot(
     x: Array,
     u: Array,

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from . import kernels, lyapunov
 from .config import NmpcConfig
 from .deadtime import DeadTime, resolve_delays
+from .disturbance import DisturbanceEstimator
 from .model import NU, NX, StructuredRk4, rk4, rk4_with_jacobians
 from .qp import INF, QpSolution, ShootingQp
 from .reference import Reference, ReferenceSamples
@@ -171,26 +172,69 @@ class ShootingController:
         # dead-time compensation: problems are posed at t + shift_s (rti_nmpc.deadtime)
         self.dead_time = DeadTime(vehicle, resolve_delays(cfg.dead_time, vehicle), cfg.dt_s, n_)
         self._shift_s = self.dead_time.shift_s
-        if self._jit and self.dead_time.active:
+        # offset-free tracking (rti_nmpc.disturbance): the estimate d the model uses (zeros
+        # when off); updated at each feedback, used by the next preparation too
+        self._dist_on = cfg.disturbance != "off"
+        self.disturbance = DisturbanceEstimator(
+            self.dead_time,
+            cfg.dt_s,
+            cfg.disturbance_bandwidth_rad_s,
+            cfg.disturbance_max_m_s,
+            "model" if cfg.disturbance == "model" else "velocity",
+            cfg.disturbance_window_s,
+        )
+        self._dist = self.disturbance.estimate
+        self._compensating = self.dead_time.active or self._dist_on
+        # the command history is needed by the dead-time prediction and the "model" estimate
+        self._records = self.dead_time.active or cfg.disturbance == "model"
+        r0 = NX
+        self._lo_cz = qp.lo[r0 + 2 : r0 + NX * n_ : NX]
+        self._hi_cz = qp.hi[r0 + 2 : r0 + NX * n_ : NX]
+        self._lo_cpsi = qp.lo[r0 + 3 : r0 + NX * n_ : NX]
+        self._hi_cpsi = qp.hi[r0 + 3 : r0 + NX * n_ : NX]
+        if self._jit and self._compensating:
             self.dead_time.warm_up()
+            self.disturbance.warm_up()
 
     # -- dead time -------------------------------------------------------------------------
-    def note_sent(self, u: Array, t: float) -> None:
+    def note_sent(self, u: Array, t: float, holding: bool = False) -> None:
         """Tell the controller that ``u`` (4,), not its own command, was sent at ``t`` (s), e.g.
-        a zero-velocity hold: the dead-time prediction then flies the commands really in flight."""
+        a zero-velocity hold: the dead-time prediction then flies the commands really in flight.
+        ``holding``: the vehicle is holding (a zero-velocity hold, on the ground): the
+        disturbance estimate is reset (the prediction error is not the model's there)."""
         self.dead_time.record(np.asarray(u, dtype=float), t)
+        if holding:
+            self.disturbance.reset()
 
     def _predict_measured(self, x: Array, t: float) -> Array:
         """The measured state ``x`` at ``t`` predicted to ``t + shift_s`` (``x`` itself when
-        there is no dead time or ``x`` is not a valid state: the solve then reports it)."""
-        if not self.dead_time.active or x.shape != (NX,) or not math.isfinite(float(x.sum())):
+        there is no dead time or ``x`` is not a valid state: the solve then reports it). With
+        the disturbance estimator on, ``x`` first updates the estimate, which the prediction
+        then uses."""
+        if self._dist_on:
+            self.disturbance.update(x, t)  # resets the estimate on an invalid x
+        if not self.dead_time.active or x.shape != (NX,):
             return x
-        return self.dead_time.predict(x, t)
+        # (a NaN or inf in x propagates into the prediction, which the solve then reports)
+        return self.dead_time.predict(x, t, self._dist)
 
     def _record_sent(self, res: StepResult, t: float) -> None:
         """Remember ``res.u0`` as sent at ``t`` with the plan it starts."""
-        if self.dead_time.active:
+        if self._records:
             self.dead_time.record(res.u0, t, res.u_pred)
+
+    def _ref_derivs(self, x: Array, eta_r_dot: Array, eta_r_ddot: Array) -> tuple[Array, Array]:
+        """The reference derivatives the Lyapunov terms see at ``x``: those of the model with
+        the estimate d (:func:`rti_nmpc.lyapunov.with_disturbance`; unchanged when off)."""
+        if not self._dist_on:
+            return eta_r_dot, eta_r_ddot
+        return lyapunov.with_disturbance(x, eta_r_dot, eta_r_ddot, self._dist)
+
+    def _dist_step(self) -> Array:
+        """``dt * [d, 0, 0, 0, 0]`` (8,): the disturbance's effect over one sample."""
+        out = np.zeros(NX)
+        out[:4] = self._dt * self._dist
+        return out
 
     # -- views into the QP vectors (stage-major layout, 12 entries a stage) --------------------
     def _stage_view(self, vec: Array) -> Array:
@@ -203,8 +247,9 @@ class ShootingController:
     # -- guess management --------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the guess, the warm start and the history of sent commands (the next step
-        re-initializes and assumes the vehicle was holding)."""
+        re-initializes and assumes the vehicle was holding); the disturbance estimate is reset."""
         self.dead_time.reset()
+        self.disturbance.reset()
         self._reset_guess()
 
     def _reset_guess(self) -> None:
@@ -217,12 +262,12 @@ class ShootingController:
         """Initialize the guess by simulating the model under saturated h(x) from ``x``."""
         cfg = self.config
         self.X[0] = x
+        ddt = self._dist_step()
         for i in range(self.n_stages):
             lt = lyapunov.terms(
                 self.X[i],
                 ref.state[i, :4].copy(),
-                ref.eta_dot[i],
-                ref.eta_ddot[i],
+                *self._ref_derivs(self.X[i], ref.eta_dot[i], ref.eta_ddot[i]),
                 self._s,
                 self._f,
                 cfg.alpha1,
@@ -230,7 +275,7 @@ class ShootingController:
             )
             u = np.clip(lt.h, -cfg.u_max, cfg.u_max) if np.all(np.isfinite(lt.h)) else np.zeros(NU)
             self.U[i] = u
-            self.X[i + 1] = rk4(self.X[i], u, self._dt, self._s, self._f, cfg.model_substeps)
+            self.X[i + 1] = rk4(self.X[i], u, self._dt, self._s, self._f, cfg.model_substeps) + ddt
         self.y = None
         self.initialized = True
 
@@ -242,8 +287,9 @@ class ShootingController:
             self.X[:-1] = self.X[1:]
             self.U[:-1] = self.U[1:]
             if j < k - 1:
-                self.X[-1] = rk4(
-                    self.X[-2], self.U[-1], self._dt, self._s, self._f, cfg.model_substeps
+                self.X[-1] = (
+                    rk4(self.X[-2], self.U[-1], self._dt, self._s, self._f, cfg.model_substeps)
+                    + self._dist_step()
                 )
             if self.y is not None:
                 self.y = self.y[self._y_shift]
@@ -352,6 +398,8 @@ class ShootingController:
                 qp.hi,
                 NX,
                 nxt,
+                self._dist,
+                self._dt,
             )
             if self._tail_pending:
                 self.X[-1] = nxt[-1]
@@ -362,6 +410,12 @@ class ShootingController:
         zb[:, :NX] = self.X[:-1]
         zb[:, NX:] = self.U
         nxt, jx, jy, cx, cy = self._model.step(zb)
+        dd = self._dt * self._dist
+        if self._dist_on:
+            nxt = nxt.copy()
+            nxt[:, :4] += dd
+            cx = cx + dd[0]
+            cy = cy + dd[1]
         if self._tail_pending:
             self.X[-1] = nxt[-1]
             self._tail_pending = False
@@ -373,6 +427,8 @@ class ShootingController:
         self._hi_cx[:] = cx
         self._lo_cy[:] = cy
         self._hi_cy[:] = cy
+        self._lo_cz[:] = self._hi_cz[:] = dd[2]
+        self._lo_cpsi[:] = self._hi_cpsi[:] = dd[3]
         return nxt
 
     def _z_guess(self) -> Array:
@@ -399,12 +455,13 @@ class ShootingController:
     ) -> tuple[list[float], float, float, list[float], float]:
         """``(a, b, V, h, vdot_lbsc)`` of the stability row at ``x`` (see ``row_scalar``)."""
         cfg = self.config
+        erd, erdd = self._ref_derivs(x, ref.eta_dot[0], ref.eta_ddot[0])
         if self._jit:
             b, v, vdl = kernels.row_kernel(
                 x,
                 ref.state[0, :4],
-                ref.eta_dot[0],
-                ref.eta_ddot[0],
+                erd,
+                erdd,
                 self._s,
                 self._f,
                 cfg.alpha1,
@@ -416,8 +473,8 @@ class ShootingController:
         return lyapunov.row_scalar(
             x,
             ref.state[0, :4],
-            ref.eta_dot[0],
-            ref.eta_ddot[0],
+            erd,
+            erdd,
             self._s,
             self._f,
             cfg.alpha1,
@@ -573,6 +630,7 @@ class ShootingController:
             timing=Timing(prep_s, fb_s, prep_s + fb_s),
             stability=stab,
             t_s=t,
+            disturbance=self._dist.copy() if self._dist_on else None,
         )
 
     def _invalid(self, t: float, prep_s: float, t_start: float) -> StepResult:
@@ -621,8 +679,7 @@ class ShootingController:
         lt = lyapunov.terms(
             x,
             ref.state[0, :4].copy(),
-            ref.eta_dot[0],
-            ref.eta_ddot[0],
+            *self._ref_derivs(x, ref.eta_dot[0], ref.eta_ddot[0]),
             self._s,
             self._f,
             self.config.alpha1,
@@ -648,8 +705,10 @@ class ShootingController:
         )
         az = qp.A @ z
         primal = np.maximum(az - qp.hi, qp.lo - az).clip(min=0.0)
-        defects = self.X[1:] - rk4(
-            self.X[:-1], self.U, self._dt, self._s, self._f, self.config.model_substeps
+        defects = (
+            self.X[1:]
+            - rk4(self.X[:-1], self.U, self._dt, self._s, self._f, self.config.model_substeps)
+            - self._dist_step()
         )
         comp = np.maximum(
             np.minimum(np.maximum(y, 0), np.abs(qp.hi - az)),

@@ -116,6 +116,8 @@ class StepResult(NamedTuple):
         timing: preparation / feedback / total seconds.
         stability: the stability row's state.
         t_s: the time the step was computed for.
+        disturbance: the disturbance estimate the step used (4,: inertial velocity offset on
+            x, y, z (m/s) and psi (rad/s), :mod:`rti_nmpc.disturbance`), None when off.
     """
 
     u0: Array
@@ -128,6 +130,7 @@ class StepResult(NamedTuple):
     timing: Timing
     stability: StabilityInfo
     t_s: float
+    disturbance: Array | None = None
 
     @property
     def used_fallback(self) -> bool:

@@ -155,6 +155,8 @@ class RtiController(ShootingController):
             self._nxt,
             qp.row_stab,
             cfg.u_max,
+            self._dist,
+            self._dt,
         )
         self._k0, self._yaw_branch = k0, m
         self._a_hat_scale, self._a_hat_l1 = scale, l1
@@ -203,6 +205,7 @@ class RtiController(ShootingController):
             xb,
             self._a_buf,
             self._h_buf,
+            self._dist,
         )
         self._fused_t = None
         if not policy_fb:
@@ -249,6 +252,7 @@ class RtiController(ShootingController):
                         timing=Timing(prep_s, fb_s, prep_s + fb_s),
                         stability=stab,
                         t_s=t,
+                        disturbance=self._dist.copy() if self._dist_on else None,
                     )
                 out_status, out_fb = Status.NUMERICAL_ERROR, Fallback.NON_FINITE_SOLUTION
             else:
@@ -288,9 +292,15 @@ class RtiController(ShootingController):
         problem, its stability row (1d) and the fallback are posed there; the result's
         ``t_s`` and ``x_pred`` refer to ``t + D``. The guarantee of (1d) is then a statement
         about the predicted state under the nominal model.
+
+        With the disturbance estimator on (``config.disturbance``), ``x`` first updates the
+        estimate d (:mod:`rti_nmpc.disturbance`), and the prediction, the row and the fallback
+        use the model with d; the QP's dynamics use the d of the previous feedback (they are
+        filled in the preparation, before the measurement). (1d) is then a statement about
+        the model with the estimate (see :mod:`rti_nmpc.disturbance`).
         """
         t_start = time.perf_counter()
-        if not self.dead_time.active:
+        if not self._compensating:
             return self._feedback_at(x, t, t_start)
         tm = t
         if tm is None:

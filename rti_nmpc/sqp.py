@@ -71,8 +71,10 @@ class SqpController(ShootingController):
         j += float(np.sum(cfg.r * eu * eu))
         if self._obstacles is not None:
             j += float(self._obstacles.evaluate(self.X[:-1, :2])[0].sum())
-        defects = self.X[1:] - rk4(
-            self.X[:-1], self.U, self._dt, self._s, self._f, cfg.model_substeps
+        defects = (
+            self.X[1:]
+            - rk4(self.X[:-1], self.U, self._dt, self._s, self._f, cfg.model_substeps)
+            - self._dist_step()
         )
         return j + nu * (float(np.abs(defects).sum()) + float(np.abs(self.X[0] - x).sum()))
 
@@ -83,7 +85,7 @@ class SqpController(ShootingController):
         the commands in flight (as for :class:`~rti_nmpc.rti.RtiController`)."""
         t_start = time.perf_counter()
         xa = np.asarray(x, dtype=float)
-        if not self.dead_time.active:
+        if not self._compensating:
             return self._step_at(xa, t, t_start)
         res = self._step_at(self._predict_measured(xa, t), t + self._shift_s, t_start)
         self._record_sent(res, t)

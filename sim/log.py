@@ -53,6 +53,7 @@ COLUMNS: tuple[tuple[str, tuple[int, ...], str], ...] = (
     ("prep_s", (), "f"),
     ("feedback_s", (), "f"),
     ("total_s", (), "f"),
+    ("disturbance", (4,), "f"),
 )
 _KIND_DTYPE = {"f": np.float64, "i": np.int64, "b": np.bool_}
 
@@ -88,9 +89,15 @@ class SimLog:
     feedback_s: Array
     total_s: Array
     meta: dict[str, Any] = field(default_factory=dict)
+    #: the controller's disturbance estimate (n, 4): inertial velocity offset on x, y, z (m/s)
+    #: and psi (rad/s) (rti_nmpc.disturbance); NaN where the estimator is off or unknown
+    #: (not given: all NaN)
+    disturbance: Array = field(default_factory=lambda: np.zeros((0, 4)))
 
     def __post_init__(self) -> None:
         n = len(self.t)
+        if n and np.asarray(self.disturbance).size == 0:
+            self.disturbance = np.full((n, 4), np.nan)
         for name, shape, kind in COLUMNS:
             arr = getattr(self, name)
             arr = (
@@ -187,6 +194,10 @@ class SimLog:
                 "prep_ms",
                 "feedback_ms",
                 "total_ms",
+                "dist_x_m_s",
+                "dist_y_m_s",
+                "dist_z_m_s",
+                "dist_psi_rad_s",
             ]
         )
         err = self.position_error
@@ -224,6 +235,7 @@ class SimLog:
                     f"{1e3 * self.feedback_s[k]:.4f}",
                     f"{1e3 * self.total_s[k]:.4f}",
                 ]
+                row += [f"{v:.9g}" for v in self.disturbance[k]]
                 w.writerow(row)
         return p
 
@@ -295,6 +307,10 @@ class LogRecorder:
         r["prep_s"].append(float(getattr(timing, "preparation_s", np.nan)))
         r["feedback_s"].append(float(getattr(timing, "feedback_s", np.nan)))
         r["total_s"].append(float(getattr(timing, "total_s", np.nan)))
+        dist = getattr(result, "disturbance", None)
+        r["disturbance"].append(
+            np.full(4, np.nan) if dist is None else np.asarray(dist, dtype=float).reshape(4)
+        )
 
     def finish(self) -> SimLog:
         """The log so far."""

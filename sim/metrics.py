@@ -139,6 +139,26 @@ def compute_metrics(log: SimLog) -> dict[str, Any]:
     }
 
 
+def max_error_in_wind_m(log: SimLog) -> float | None:
+    """Largest position error over the samples where the logged wind is non-zero, m (None
+    without wind)."""
+    w = np.nan_to_num(np.abs(log.wind))
+    on = np.any(w > 1e-9, axis=1)
+    if not np.any(on):
+        return None
+    return float(np.nanmax(log.position_error[on]))
+
+
+def disturbance_error_m_s(log: SimLog, t_from_s: float = 0.0) -> float | None:
+    """Largest ``|d_i - wind_i|`` over x, y, z from ``t_from_s`` on, m/s: the controller's
+    disturbance estimate against the true wind (None without an estimate or a logged wind)."""
+    d = log.disturbance
+    if d is None or not np.any(np.isfinite(d[:, :3])) or not np.any(np.isfinite(log.wind)):
+        return None
+    sel = log.t >= t_from_s
+    return float(np.nanmax(np.abs(d[sel, :3] - log.wind[sel])))
+
+
 def json_safe(obj: Any) -> Any:
     """Replace non-finite floats by None / strings so ``json.dump`` writes strict JSON."""
     if isinstance(obj, dict):

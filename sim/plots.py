@@ -247,6 +247,36 @@ def lyapunov_error_figure(logs: Sequence[SimLog], title: str | None = None) -> F
     return fig
 
 
+def has_disturbance(log: SimLog) -> bool:
+    """True when the log holds a disturbance estimate (the estimator was on)."""
+    d = log.disturbance
+    return d.size > 0 and bool(np.any(np.isfinite(d)))
+
+
+def disturbance_figure(logs: Sequence[SimLog], title: str | None = None) -> Figure:
+    """The controller's disturbance estimate (inertial velocity offset, rti_nmpc.disturbance)
+    per axis x, y, z against the true wind of the simulation (dashed black, where logged),
+    gust windows shaded."""
+    fig = _new((10.0, 7.0))
+    axes = fig.subplots(3, 1, sharex=True)
+    names = ("x", "y", "z")
+    for j, ax in enumerate(axes):
+        w = logs[0].wind
+        if w.size and np.any(np.isfinite(w[:, j])):
+            ax.plot(logs[0].t, w[:, j], "k--", linewidth=1.2, label="true wind")
+        for i, lg in enumerate(logs):
+            if has_disturbance(lg):
+                ax.plot(lg.t, lg.disturbance[:, j], color=_color(i), linewidth=1.2, label=lg.name)
+        for a, b in _wind_windows(logs[0]):
+            ax.axvspan(a, b, color="tab:gray", alpha=0.15)
+        ax.set_ylabel(f"d_{names[j]} [m/s]")
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    axes[0].legend(loc="upper right", fontsize=8, ncol=min(len(logs) + 1, 4))
+    fig.suptitle(title or "Disturbance estimate vs true wind")
+    return fig
+
+
 def save_figures(
     logs: Sequence[SimLog],
     out_dir: str | Path,
@@ -255,7 +285,10 @@ def save_figures(
     title: str | None = None,
     trajectory_mode: str = "auto",
 ) -> list[Path]:
-    """Draw the four figures from ``logs`` and save them in ``out_dir``; returns the paths."""
+    """Draw the four figures from ``logs`` and save them in ``out_dir``; returns the paths.
+
+    A fifth, ``disturbance`` (the estimate against the true wind), when a log holds a
+    disturbance estimate."""
     if fmt not in FORMATS:
         raise ValueError(f"figure format {fmt!r}: use one of {', '.join(FORMATS)}")
     if not logs:
@@ -270,6 +303,8 @@ def save_figures(
         "inputs": inputs_figure(logs, f"{t}control inputs"),
         "lyapunov_error": lyapunov_error_figure(logs, f"{t}Lyapunov function and position error"),
     }
+    if any(has_disturbance(lg) for lg in logs):
+        figs["disturbance"] = disturbance_figure(logs, f"{t}disturbance estimate vs true wind")
     paths = []
     for name, fig in figs.items():
         p = out / f"{pre}{name}.{fmt}"

@@ -135,7 +135,8 @@ def test_compiled_prediction_equals_the_python_one():
     sent_u = rng.uniform(-1, 1, (6, 4))
     plan = rng.uniform(-1, 1, (5, 4))
     x = rng.normal(size=8)
-    args = (x, 0.6, 0.35, delays, sent_t, sent_u, 6, plan, 0.5, 5, DT, VEH.s_diag, VEH.f_diag)
+    dist = np.array([0.1, -0.2, 0.05, 0.03])
+    args = (x, 0.6, 0.35, delays, sent_t, sent_u, 6, plan, 0.5, 5, DT, VEH.s_diag, VEH.f_diag, dist)
     out_c, out_p = np.zeros(8), np.zeros(8)
     n_c = dtm.predict_kernel(*args, out_c)
     n_p = dtm.predict_kernel.py_func(*args, out_p)
@@ -244,3 +245,17 @@ def test_lemniscate_comparison_compensation_helps_both_controllers():
     off = rows["NMPC, compensation off"]
     assert on["rmse_pos_tail_m"] <= 0.02 < off["rmse_pos_tail_m"]
     assert on["saturation_fraction"] <= 0.10 < off["saturation_fraction"]
+
+
+@pytest.mark.parametrize("kind", ["rti", "sqp", "lbsc"])
+def test_invalid_measurement_with_a_dead_time_is_reported_not_predicted(kind):
+    make = {"rti": RtiController, "sqp": SqpController, "lbsc": LbscController}[kind]
+    ctrl = make(VEH, REF, NmpcConfig(dead_time=0.3))
+    ctrl.step(np.zeros(8), 0.0)
+    bad = np.zeros(8)
+    bad[5] = np.nan
+    for x in (bad, np.zeros(7)):
+        res = ctrl.step(x, 0.1)
+        assert res.status.value == "invalid_measurement"
+        np.testing.assert_array_equal(res.u0, np.zeros(4))
+    assert ctrl.step(np.zeros(8), 0.2).status.value in ("solved", "lbsc")

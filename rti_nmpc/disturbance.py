@@ -1,0 +1,273 @@
+# mypy: disable-error-code="no-untyped-def"
+"""Offset-free tracking: an estimate of the disturbance the model cannot see.
+
+The model (SPEC section 1) is extended by an additive inertial velocity offset ``d`` on
+``eta = [x, y, z, psi]`` (m/s on x, y, z; rad/s on psi):
+
+    eta_dot = R(psi) v_b + d,        v_b_dot = S v_b + F u.
+
+This is how wind enters (the offline plant's gusts add to the inertial velocity) and how a
+drifting autopilot estimate looks (PX4 SIH drifts at 0.1-0.3 m/s under zero-velocity
+setpoints). ``d`` is modelled as constant (``d_dot = 0``) and estimated each sample from the
+one-step prediction error of ``eta``, from the previous measurement ``x(t_{k-1})`` to
+``x^(t_k)``, by one of two predictions (``NmpcConfig.disturbance``):
+
+* ``"velocity"`` (kinematic): ``eta^(t_k) = eta(t_{k-1}) + h/2 (R v_b (t_{k-1}) + R v_b (t_k))
+  + h d`` with the *measured* body velocities at both ends. No input model enters, so the
+  estimate converges to the true inertial offset (the wind) whatever the gain, time constant
+  or dead time of the vehicle; a model error (gain) is not seen.
+* ``"model"``: the whole model with the commands really acting over ``[t_{k-1}, t_k]`` (the
+  dead-time history, with the delays) and the current ``d``
+  (:meth:`~rti_nmpc.deadtime.DeadTime.advance`). The estimate then also absorbs the input
+  model's error (a gain error: circle with gain 0.7, tail RMSE 0.0086 -> 0.0027 m), but it
+  also follows a dead-time error, which can excite a limit cycle (circle-arducopter with the
+  plant's delay half the model's).
+
+With ``e = y(t_k) - eta^(t_k)`` on the rows x, y, z, psi (yaw wrapped),
+
+    d <- sat(d + L e / h),        L = 1 - exp(-omega h),   h = t_k - t_{k-1},
+
+a first-order observer: for a constant true offset the estimation error decays as
+``exp(-omega t)``, whatever the sample period (``omega``: ``disturbance_bandwidth_rad_s``).
+Measurement noise of standard deviation ``sigma`` (position) enters ``d`` as about
+``sqrt(2) L sigma / h``, which is what the bandwidth trades against the convergence time
+(``disturbance_window_s``: the kinematic error taken over a baseline of M samples instead of
+one, ``e / (t_k - t_{k-M})``, scatters about ``sqrt(M)`` times less and lags by half the
+baseline). Default 2 rad/s: the ``lemniscate`` scenario's noise (5 mm, 1 cm/s) raises the mean
+``|u_k - u_(k-1)|`` by 13 % (floor: 20 %); the ``autopilot`` profile uses 3 rad/s over a
+0.5 s baseline (rti_nmpc.config.WEIGHT_PROFILES says why).
+
+Bounds (what the estimate can do to the controller):
+
+* each component is saturated at ``disturbance_max_m_s`` (m/s, or rad/s for the yaw);
+* it is reset to zero on an invalid measurement, a controller reset, and when the caller says
+  the vehicle is holding (``note_sent(..., holding=True)``: a zero-velocity hold, the vehicle on
+  the ground), where the prediction error is not the model's;
+* it is frozen (no update; the next measurement restarts the prediction) when the gap since
+  the previous measurement is not in ``(0, MAX_GAP_SAMPLES * dt]`` or there is no previous
+  measurement.
+
+The controllers use the model with the estimate everywhere: the prediction over the dead time
+(:meth:`~rti_nmpc.deadtime.DeadTime.predict`), the QP's dynamics (``c_i`` of the rows x, y, z,
+psi get ``dt d``), the stability row (1d) and the LBSC law (the reference velocity enters as
+``eta_r_dot - d``: with ``eta_dot = R v_b + d``, ``z1_dot = (eta_r_dot - d) - R v_b``; a yaw
+offset also turns ``R``, :func:`rti_nmpc.lyapunov.with_disturbance`). The QP's dynamics use
+the estimate of the previous feedback (they are filled in the preparation, before the
+measurement); the prediction, the row and the fallback the current one.
+
+What the Lyapunov row (1d) asserts with an estimate: ``V_dot <= -alpha1 |z1|^2 - alpha2
+|z2|^2`` for the model *with the current estimate* (at the predicted state, with a dead time),
+``V`` built from ``z2 = (eta_r_dot - d) - R v_b + alpha1 z1``. It is a statement about that
+model, exact when the true offset equals ``d`` and is constant. While the estimate converges
+the true ``V_dot`` differs by ``z2' (d_true - d)`` plus a term from ``V``'s own dependence on
+``d`` (``z2`` changes when ``d`` is updated: ``Delta V`` is bounded by ``|z2| |Delta d| +
+|Delta d|^2 / 2`` per update, and ``|Delta d| <= L |e| / h``); both vanish as the error
+decays as ``exp(-omega t)``, and the saturation bounds ``d`` whatever the measurements.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .deadtime import DeadTime
+from .kernels import jit_kernel
+
+Array = NDArray[np.float64]
+
+#: an update needs the previous measurement at most this many sample periods back
+MAX_GAP_SAMPLES = 3.0
+
+
+@jit_kernel
+def observer_kernel(x, x_prev, pred, h, omega, lim, kinematic, d):
+    """One observer update in place: ``d <- sat(d + (1 - exp(-omega h)) / h * e)`` with ``e``
+    the error of ``eta`` against ``pred`` (4,; the model's prediction) or, when ``kinematic``,
+    against the trapezoid of the measured ``R(psi) v_b`` from ``x_prev`` (8,) to ``x`` (8,)
+    plus ``h d``. Then ``x_prev <- x``."""
+    if kinematic:
+        c0 = math.cos(x_prev[3])
+        s0 = math.sin(x_prev[3])
+        c1 = math.cos(x[3])
+        s1 = math.sin(x[3])
+        hh = 0.5 * h
+        pred[0] = x_prev[0] + hh * (c0 * x_prev[4] - s0 * x_prev[5] + c1 * x[4] - s1 * x[5])
+        pred[1] = x_prev[1] + hh * (s0 * x_prev[4] + c0 * x_prev[5] + s1 * x[4] + c1 * x[5])
+        pred[2] = x_prev[2] + hh * (x_prev[6] + x[6])
+        pred[3] = x_prev[3] + hh * (x_prev[7] + x[7])
+        for i in range(4):
+            pred[i] += h * d[i]
+    gain = -math.expm1(-omega * h) / h
+    for i in range(4):
+        e = x[i] - pred[i]
+        if i == 3:
+            e = (e + math.pi) % (2.0 * math.pi) - math.pi
+        d[i] = min(lim, max(-lim, d[i] + gain * e))
+    for i in range(8):
+        x_prev[i] = x[i]
+
+
+@jit_kernel
+def window_kernel(x, x_prev, h, t, omega, lim, d, hist_p, hist_s, hist_t, n_hist):
+    """Kinematic update over a baseline of up to ``hist_t.size - 1`` samples: ``x`` (8,) at
+    ``t`` extends the history of positions ``hist_p`` (yaw unwrapped) and of the cumulative
+    trapezoid of ``R(psi) v_b`` ``hist_s`` (each (M+1, 4)); with the oldest entry ``0`` and
+    ``T = t - hist_t[0]``,
+    ``e = (eta - eta_0) - (S - S_0) - T d`` and ``d <- sat(d + (1 - exp(-omega h)) e / T)``
+    (``e / T``: the mean true offset over the baseline minus ``d``). ``x_prev <- x``. Returns
+    the new history length, or -1 (nothing changed) when ``x`` is not finite. With ``M = 1``
+    this is the one-sample kinematic update."""
+    for i in range(8):
+        if not math.isfinite(x[i]):
+            return -1
+    cap = hist_t.shape[0]
+    c0 = math.cos(x_prev[3])
+    s0 = math.sin(x_prev[3])
+    c1 = math.cos(x[3])
+    s1 = math.sin(x[3])
+    hh = 0.5 * h
+    last = n_hist - 1
+    if n_hist == cap:  # drop the oldest
+        for k in range(cap - 1):
+            hist_t[k] = hist_t[k + 1]
+            for j in range(4):
+                hist_p[k, j] = hist_p[k + 1, j]
+                hist_s[k, j] = hist_s[k + 1, j]
+        last = cap - 2
+    new = last + 1
+    hist_t[new] = t
+    hist_s[new, 0] = hist_s[last, 0] + hh * (
+        c0 * x_prev[4] - s0 * x_prev[5] + c1 * x[4] - s1 * x[5]
+    )
+    hist_s[new, 1] = hist_s[last, 1] + hh * (
+        s0 * x_prev[4] + c0 * x_prev[5] + s1 * x[4] + c1 * x[5]
+    )
+    hist_s[new, 2] = hist_s[last, 2] + hh * (x_prev[6] + x[6])
+    hist_s[new, 3] = hist_s[last, 3] + hh * (x_prev[7] + x[7])
+    for j in range(3):
+        hist_p[new, j] = hist_p[last, j] + (x[j] - x_prev[j])
+    dpsi = (x[3] - x_prev[3] + math.pi) % (2.0 * math.pi) - math.pi
+    hist_p[new, 3] = hist_p[last, 3] + dpsi
+    span = t - hist_t[0]
+    gain = -math.expm1(-omega * h) / span
+    for i in range(4):
+        e = (hist_p[new, i] - hist_p[0, i]) - (hist_s[new, i] - hist_s[0, i]) - span * d[i]
+        d[i] = min(lim, max(-lim, d[i] + gain * e))
+    for i in range(8):
+        x_prev[i] = x[i]
+    return new + 1
+
+
+class DisturbanceEstimator:
+    """First-order observer of the inertial velocity offset ``d`` (see the module docstring).
+
+    Args:
+        prediction: ``"velocity"`` (kinematic) or ``"model"``, see the module docstring.
+        dead_time: the controller's command history (its delays give the commands acting;
+            used by the ``"model"`` prediction).
+        dt_s: sample period, s.
+        bandwidth_rad_s: observer bandwidth ``omega``, rad/s (> 0).
+        max_abs: saturation of each component (m/s on x, y, z; rad/s on psi).
+
+    ``estimate`` (4,) is the current ``d``; :meth:`update` allocates nothing.
+    """
+
+    def __init__(
+        self,
+        dead_time: DeadTime,
+        dt_s: float,
+        bandwidth_rad_s: float,
+        max_abs: float,
+        prediction: str = "velocity",
+        window_s: float = 0.0,
+    ) -> None:
+        if prediction not in ("velocity", "model"):
+            raise ValueError(f"prediction must be 'velocity' or 'model', got {prediction!r}")
+        self._dead_time = dead_time
+        self.dt_s = float(dt_s)
+        self.bandwidth_rad_s = float(bandwidth_rad_s)
+        self.max_abs = float(max_abs)
+        self.estimate = np.zeros(4)
+        self._x_prev = np.zeros(8)
+        self._t_prev = math.nan
+        self.updates = 0
+        self.kinematic = prediction == "velocity"
+        self._pred = np.zeros(8)
+        self._max_gap_s = MAX_GAP_SAMPLES * self.dt_s + 1e-9
+        # kinematic baseline: M samples (M = 1: the previous measurement only)
+        m = max(1, round(float(window_s) / self.dt_s))
+        self.window_samples = m
+        self._hist_p = np.zeros((m + 1, 4))
+        self._hist_s = np.zeros((m + 1, 4))
+        self._hist_t = np.zeros(m + 1)
+        self._n_hist = 0
+
+    def reset(self) -> None:
+        """Zero the estimate and forget the previous measurement."""
+        self.estimate[:] = 0.0
+        self._t_prev = math.nan
+        self._n_hist = 0
+
+    def update(self, x: Array, t: float) -> Array:
+        """Take the measurement ``x`` (8,) at ``t`` (s): correct ``d`` from the error of the
+        prediction made from the previous measurement, remember ``x``. Returns ``estimate``
+        (the array itself). An invalid ``x`` resets the estimate."""
+        if x.shape != (8,):
+            self.reset()
+            return self.estimate
+        h = t - self._t_prev  # NaN when there is no previous measurement
+        if 0.0 < h <= self._max_gap_s and self.kinematic:  # the hot path: one compiled call
+            n = window_kernel(
+                x,
+                self._x_prev,
+                h,
+                t,
+                self.bandwidth_rad_s,
+                self.max_abs,
+                self.estimate,
+                self._hist_p,
+                self._hist_s,
+                self._hist_t,
+                self._n_hist,
+            )
+            if n < 0:  # not finite
+                self.reset()
+                return self.estimate
+            self._n_hist = n
+            self.updates += 1
+            self._t_prev = t
+            return self.estimate
+        if not math.isfinite(float(x.sum())):
+            self.reset()
+            return self.estimate
+        if 0.0 < h <= self._max_gap_s:
+            pred = self._dead_time.advance(self._x_prev, self._t_prev, h, self.estimate)
+            observer_kernel(
+                x,
+                self._x_prev,
+                pred,
+                h,
+                self.bandwidth_rad_s,
+                self.max_abs,
+                self.kinematic,
+                self.estimate,
+            )
+            self.updates += 1
+        else:  # no previous measurement or a gap: restart the history here
+            self._x_prev[:] = x
+            self._hist_p[0] = x[:4]
+            self._hist_s[0] = 0.0
+            self._hist_t[0] = t
+            self._n_hist = 1
+        self._t_prev = t
+        return self.estimate
+
+    def warm_up(self) -> None:
+        """Compile/load the observer kernel now (not in the first control step)."""
+        observer_kernel(np.zeros(8), np.zeros(8), np.zeros(8), 0.1, 1.0, 1.0, True, np.zeros(4))
+        h = np.zeros((2, 4))
+        window_kernel(
+            np.zeros(8), np.zeros(8), 0.1, 0.1, 1.0, 1.0, np.zeros(4), h, h.copy(), np.zeros(2), 1
+        )
