@@ -10,6 +10,8 @@ from __future__ import annotations
 from typing import Any
 
 try:
+    from sim.cli import dead_time_arg
+    from sim.compare import markdown_table, traversal_time, variants_for
     from sim.log import LogRecorder, SimLog
     from sim.metrics import compute_metrics, json_safe
     from sim.plant import Gust, Plant, PlantConfig
@@ -30,10 +32,14 @@ __all__ = [
     "SimLog",
     "builtin_scenarios",
     "compute_metrics",
+    "dead_time_arg",
     "json_safe",
     "load_scenario",
     "make_controller",
+    "markdown_table",
     "offline_run",
+    "traversal_time",
+    "variants_for",
 ]
 
 

@@ -13,14 +13,19 @@ import sys
 from dataclasses import replace
 from typing import Any
 
+from ._simapi import dead_time_arg
+
 EXIT_CODES = """exit codes:
   0    flight complete (held, then landed/loitered as asked)
   1    other error (the message says what to do)
-  2    bad command line or scenario file
+  2    bad command line or scenario file, or the reference path leaves the --fence
+       (refused before arming: nothing armed)
   3    the vehicle left GUIDED/OFFBOARD or disarmed (pilot, GCS or failsafe):
        the bridge stopped commanding
   4    no vehicle heartbeat within --heartbeat-timeout, or the link was lost in flight
   5    the vehicle refused (GUIDED/OFFBOARD, arming, take-off) or never became ready
+  7    geofence: the measured position or the controller's predicted trajectory left the
+       --fence: held zero velocity, then the --on-exit action
   130  interrupted (Ctrl-C): held, then the --on-exit action
 """
 
@@ -45,6 +50,17 @@ def _nonneg(text: str) -> float:
     if not (math.isfinite(v) and v >= 0):
         raise argparse.ArgumentTypeError(f"{text!r}: give a number >= 0")
     return v
+
+
+def _fence_spec(text: str) -> str:
+    """argparse type: a ``--fence`` SPEC (bridge.fence syntax), checked, kept as text."""
+    from .fence import parse_fence_spec
+
+    try:
+        parse_fence_spec(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
 
 
 def add_link_arguments(group: Any, *, stale_help: str | None = None) -> None:
@@ -217,6 +233,23 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="after the run (or Ctrl-C) and a zero-velocity hold: LAND or LOITER/Hold "
         "(default: land)",
     )
+    fence = p.add_mutually_exclusive_group()
+    fence.add_argument(
+        "--fence",
+        type=_fence_spec,
+        default=None,
+        metavar="SPEC",
+        help="geofence around the start point (always on; default: the reference path's "
+        "bounding box + 1 m, altitude from the path and --takeoff-alt, 0.5 m below, 1 m above). "
+        "SPEC parts, space- or ';'-separated, each optional (the rest derived): box:H, "
+        "box:HX,HY or box:X0..X1,Y0..Y1 (m along the scenario axes from the start point), "
+        "radius:R, alt:MIN..MAX (m above home), margin:M. The path leaving it is refused "
+        "before arming (exit 2); leaving it in flight (measured or predicted) holds, then "
+        "--on-exit (exit 7)",
+    )
+    fence.add_argument(
+        "--no-fence", action="store_true", help="fly without the geofence (not recommended)"
+    )
     p.add_argument(
         "--hold",
         dest="hold_s",
@@ -224,6 +257,15 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=1.0,
         metavar="S",
         help="zero-velocity hold before the exit action, s (default 1)",
+    )
+    p.add_argument(
+        "--land-timeout",
+        dest="land_timeout_s",
+        type=_nonneg,
+        default=60.0,
+        metavar="S",
+        help="after LAND: wait at most this long (vehicle s) for touchdown and disarm and report "
+        "them (0: exit at once; default 60); the exit code stays the flight's",
     )
     p.add_argument(
         "--origin",
@@ -245,8 +287,24 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--vehicle",
         default=None,
         metavar="NAME|PATH",
-        help="the controller's vehicle model (e.g. arducopter-sitl); its input_scale maps the "
-        "normalized input to m/s and rad/s",
+        help="the controller's vehicle model (e.g. arducopter-sitl or a file written by "
+        "`rti-nmpc identify`); its input_scale maps the normalized input to m/s and rad/s, its "
+        "delay_s is the dead time the controller compensates",
+    )
+    p.add_argument(
+        "--profile",
+        choices=("auto", "autopilot", "paper", "scenario"),
+        default="auto",
+        help="controller weights: autopilot (R = 10 I, robust to a dead time known to tens of "
+        "ms), paper (SPEC 4), scenario (the file's); auto (default): autopilot when the "
+        "controller compensates a dead time, else the scenario's",
+    )
+    p.add_argument(
+        "--dead-time",
+        type=dead_time_arg,
+        default=None,
+        metavar="auto|off|S",
+        help="dead-time compensation: auto (the vehicle's delay_s; the default), off, or seconds",
     )
     p.add_argument(
         "--telemetry",
@@ -263,8 +321,33 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="the vehicle's system id (default: the first autopilot heartbeat)",
     )
     p.add_argument("--quiet", action="store_true", help="only warnings and errors")
+    p.add_argument(
+        "--compare",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="SET",
+        help="fly the scenario's comparison set (as `rti-nmpc compare`; or the named SET), one "
+        "complete flight per variant, and print its table; stops at the first flight that does "
+        "not end with exit 0",
+    )
     p.set_defaults(func=run_fly)
     return p
+
+
+def _run_fly_compare(opts: Any, set_name: str | None) -> int:
+    """``fly --compare``: every variant of the comparison set, then the table."""
+    from rti_nmpc import RtiNmpcError
+
+    from .flycompare import fly_compare
+
+    try:
+        res = fly_compare(opts, set_name, sys.stdout)
+    except (RtiNmpcError, ValueError) as exc:
+        print(f"rti-nmpc fly: error: {exc}", file=sys.stderr)
+        return 2
+    print(res.table)
+    return res.exit_code
 
 
 def run_fly(args: argparse.Namespace) -> int:
@@ -283,13 +366,20 @@ def run_fly(args: argparse.Namespace) -> int:
         frame=args.frame,
         on_exit=args.on_exit,
         hold_s=args.hold_s,
+        land_timeout_s=args.land_timeout_s,
         origin=args.origin,
         controller=args.controller,
         horizon=args.horizon,
         vehicle=args.vehicle,
+        profile=args.profile,
+        dead_time=args.dead_time,
         telemetry=args.telemetry,
+        fence=args.fence,
+        no_fence=args.no_fence,
         **link_options(args),
     )
+    if args.compare is not None:
+        return _run_fly_compare(opts, args.compare or None)
     try:
         flight = Flight(opts)
     except (RtiNmpcError, ValueError) as exc:
@@ -365,7 +455,12 @@ def add_plant_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="measurement noise std (every state)",
     )
     p.add_argument(
-        "--delay", type=_nonneg, default=None, metavar="S", help="response delay of the plant, s"
+        "--delay",
+        type=_nonneg,
+        default=None,
+        metavar="S",
+        help="response delay (dead time) of the plant, s, every axis (default: the scenario's, "
+        "else the --vehicle file's delay_s, per axis)",
     )
     p.add_argument("--seed", type=int, default=None, metavar="K", help="noise seed")
     p.add_argument(

@@ -14,13 +14,23 @@ clock estimate, see :class:`bridge.mavlink_io.VehicleClock`):
    ``t_k = T0 + k dt`` of the vehicle's ``time_boot_ms``: feedback right after the telemetry
    of ``t_k`` arrives, the setpoint sent at once, the preparation for ``t_{k+1}`` after it;
 6. the end (duration reached, Ctrl-C, or :meth:`Flight.request_stop`): hold (zero velocity)
-   for ``hold_s``, then LAND or LOITER/Hold.
+   for ``hold_s``, then LAND or LOITER/Hold; after LAND, wait (``land_timeout_s``) for
+   touchdown and disarm and report them (``FlightResult.landing``).
 
 Faults: telemetry older than ``stale_s`` -> zero-velocity hold every sample and a warning
 (and the streams are re-requested) until it comes back; a controller exception or
 non-finite command -> saturated LBSC fallback (the controllers already fall back to it on
 solver failure and say so); the vehicle leaving the flight mode or disarming (pilot, GCS,
-failsafe) -> stop commanding at once and exit with :class:`ModeChangedError` (code 3).
+failsafe) -> stop commanding at once and exit with :class:`ModeChangedError` (code 3);
+no telemetry for ``link_lost_s`` (or a TCP link closed by the vehicle and not back by then) ->
+one short attempt at the exit action, no hold, exit 4 (:class:`LinkLostError`). Telemetry that
+is not flowing yet at the start is waited for within ``ready_timeout_s``, saying what is missing.
+
+Geofence (:mod:`bridge.fence`, on unless ``no_fence``): before connecting, the whole reference
+path (over the flight plus the horizon) must lie inside the fence, else
+:class:`FenceRefusedError` (code 2, nothing armed); every control sample, the measured position
+and then the controller's predicted trajectory are checked, and leaving the fence means a
+zero-velocity setpoint at once, :class:`FenceBreachError` (code 7), the hold and the exit action.
 
 The flight is logged like a simulation (``sim.log.SimLog``, states in the scenario frame,
 see :class:`bridge.frames.Anchor`), so ``compute_metrics`` / plots / compare work on it.
@@ -42,8 +52,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rti_nmpc import LbscController, RtiController, load_vehicle
+from rti_nmpc.deadtime import resolve_delays
 
 from . import dialect as dl
+from . import fence as fz
 from . import frames
 from . import setpoint as sp
 from ._simapi import (
@@ -56,6 +68,9 @@ from ._simapi import (
     make_controller,
 )
 from .mavlink_io import (
+    LANDED_STATE_NAMES,
+    MAV_LANDED_STATE_ON_GROUND,
+    MSG_ID_EXTENDED_SYS_STATE,
     BridgeError,
     Link,
     LinkLostError,
@@ -66,7 +81,24 @@ from .mavlink_io import (
 
 Array = NDArray[np.float64]
 EXIT_OK = 0
+EXIT_FENCE_REFUSED = 2
+EXIT_FENCE = 7
 EXIT_INTERRUPTED = 130
+CLIMB_REPORT_EVERY_S = 2.0  # wall s between progress lines while taking off / climbing
+
+
+class FenceRefusedError(BridgeError):
+    """The reference path (or the vehicle before take-off) is outside the geofence: refused
+    before arming."""
+
+    exit_code = EXIT_FENCE_REFUSED
+
+
+class FenceBreachError(BridgeError):
+    """In flight, the measured position or the controller's predicted trajectory left the
+    geofence: zero-velocity hold, then the exit action."""
+
+    exit_code = EXIT_FENCE
 
 
 @dataclass
@@ -86,13 +118,15 @@ class FlyOptions:
     controller: str | None = None
     horizon: int | None = None
     vehicle: str | None = None
+    profile: str = "auto"  # weights: auto | autopilot | paper | scenario (see bridge.cli)
+    dead_time: float | str | None = None  # None: the scenario's (default "auto")
     dialect: str | None = None
     telemetry: str = "position"
     telemetry_hz: float = 50.0
     stale_s: float = 0.25
     hold_s: float = 1.0
     heartbeat_timeout_s: float = 10.0
-    stream_timeout_s: float = 5.0
+    stream_timeout_s: float = 5.0  # waiting for telemetry: re-request + say so this often (wall s)
     ready_timeout_s: float = 90.0
     takeoff_timeout_s: float = 40.0
     command_timeout_s: float = 1.0
@@ -103,7 +137,10 @@ class FlyOptions:
     target_system: int | None = None
     min_alt_m: float = 0.5
     link_lost_s: float = 5.0
+    land_timeout_s: float = 60.0  # after LAND: wait this long (vehicle s) for touchdown + disarm
     quiet: bool = False
+    fence: str | None = None  # --fence SPEC (bridge.fence syntax); None: derived from the scenario
+    no_fence: bool = False  # --no-fence
 
 
 @dataclass
@@ -119,6 +156,8 @@ class FlightResult:
     dialect: str | None = None
     files: dict[str, str] = field(default_factory=dict)
     output: str = ""  # filled by bridge.testing (the captured console output)
+    fence: dict[str, Any] = field(default_factory=dict)  # the geofence and any breach
+    landing: dict[str, Any] = field(default_factory=dict)  # the exit action: touchdown, disarm
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -128,6 +167,8 @@ class FlightResult:
             "loop": self.loop,
             "link": self.link,
             "files": self.files,
+            "fence": self.fence,
+            "landing": self.landing,
         }
 
 
@@ -154,10 +195,27 @@ class Flight:
         self.link: Link | None = None
         self.dialect: dl.Dialect | None = None
         self.sc = self._scenario()
+        if opts.no_fence and opts.fence:
+            raise fz.FenceError(
+                "--fence", opts.fence, "--fence and --no-fence contradict each other: give one"
+            )
+        # the geofence: parsed now (a bad --fence is a command-line error, exit 2), resolved
+        # against the scenario before connecting (_plan_fence), placed at the start of control
+        self.fence_spec: fz.FenceSpec | None = (
+            None
+            if opts.no_fence
+            else fz.parse_fence_spec(opts.fence)
+            if opts.fence
+            else fz.FenceSpec()
+        )
+        self.fence: fz.Fence | None = None  # the planned fence (scenario frame)
+        self.fence_flight: fz.Fence | None = None  # placed with the flight's actual anchor
+        self.fence_report: dict[str, Any] = {"enabled": not opts.no_fence}
         self.anchor = frames.Anchor.identity()
         self.frame = sp.FRAME_NAMES[opts.frame]
         self._armed_by_us = False
         self._commanding = False
+        self.landing: dict[str, Any] = {}  # the exit action's outcome (see _finish)
         self._last_sp_wall = -1e9
         self._warned: dict[str, float] = {}
         # per-sample bridge diagnostics
@@ -206,7 +264,14 @@ class Flight:
         sc = sc.with_overrides(controller=o.controller, horizon=o.horizon, duration_s=o.duration_s)
         if o.vehicle is not None:
             sc = replace(sc, controller_vehicle=load_vehicle(o.vehicle))
-        return sc
+        sc = sc.with_overrides(dead_time=o.dead_time)
+        profile: str | None = o.profile
+        if profile == "auto":
+            compensated = max(resolve_delays(sc.nmpc.dead_time, sc.controller_vehicle)) > 0
+            profile = "autopilot" if compensated else None
+        elif profile == "scenario":
+            profile = None
+        return sc.with_overrides(profile=profile)
 
     @property
     def vclock(self) -> Any:
@@ -361,36 +426,86 @@ class Flight:
                 f"SET_MESSAGE_INTERVAL not accepted for {names}"
                 + ("; sent REQUEST_DATA_STREAM instead" if is_ardu else "")
             )
+        # landed state for the end of the flight (touchdown); not waited for, optional
+        c = dl.message_interval_command(MSG_ID_EXTENDED_SYS_STATE, 2.0)
+        link.mav.command_long_send(link.tsys, link.tcomp, c.command, 0, *c.params)
         self._last_stream_request = time.monotonic()
 
     def _wait_telemetry(self) -> None:
         o = self.opts
-        what = "ODOMETRY" if o.telemetry == "odometry" else "LOCAL_POSITION_NED and ATTITUDE"
-        assert self.link is not None
-        if not self.link.wait_for(
-            lambda: self._check_stop() or self._sample_time() is not None, o.stream_timeout_s
-        ):
-            self.link.request_streams(
-                [],
-                [
-                    (dl.MAV_DATA_STREAM_POSITION, o.telemetry_hz),
-                    (dl.MAV_DATA_STREAM_EXTRA1, o.telemetry_hz),
-                ],
-                use_legacy=True,
-            )
-            if not self.link.wait_for(
-                lambda: self._check_stop() or self._sample_time() is not None, o.stream_timeout_s
-            ):
-                raise BridgeError(
-                    f"no {what} within {2 * o.stream_timeout_s:g} s after requesting it; "
-                    "the vehicle does not stream it (check SRx_ rates / MAV_x_MODE)"
+        link = self.link
+        assert link is not None
+        # Keep waiting within --ready-timeout (wall s here: no vehicle clock without telemetry):
+        # ArduPilot sends no LOCAL_POSITION_NED until its EKF origin is set (~20 s after boot).
+        # Every stream_timeout_s: re-request the streams (legacy groups too) and say what is
+        # still missing and why.
+        t0 = time.monotonic()
+        deadline = t0 + o.ready_timeout_s
+        last_request = t0
+        while not (self._check_stop() or self._sample_time() is not None):
+            now = time.monotonic()
+            if now >= deadline:
+                missing, why, refused = self._telemetry_missing()
+                exc = VehicleRefusedError if refused else BridgeError
+                raise exc(
+                    f"no {missing} within --ready-timeout {o.ready_timeout_s:g} s after "
+                    f"requesting it: {why}"
                 )
+            if now - last_request >= o.stream_timeout_s:
+                self._request_streams_quick()
+                last_request = now
+                missing, why, _ = self._telemetry_missing()
+                self.say(
+                    f"still waiting for {missing} ({now - t0:.0f} s of --ready-timeout "
+                    f"{o.ready_timeout_s:g} s): {why}"
+                )
+            link.poll(min(0.05, max(0.0, deadline - now)))
         # learn the clock rate before any vehicle-time wait; forget the backlog read in a burst
         vc = self.vclock
-        self.link.poll(0.0)
+        link.poll(0.0)
         vc.restart()
-        self.link.wait_for(lambda: self._check_stop() or vc.span_s() > 0.3, 1.5)
+        link.wait_for(lambda: self._check_stop() or vc.span_s() > 0.3, 1.5)
         self.say(f"telemetry flowing; vehicle clock runs x{self.vclock.rate:.2f} real time")
+
+    def _telemetry_missing(self) -> tuple[str, str, bool]:
+        """(missing messages, why they may be missing, vehicle-not-ready?) while waiting."""
+        link, d, o = self.link, self.dialect, self.opts
+        assert link is not None
+        st = link.state
+        if o.telemetry == "odometry":
+            return "ODOMETRY", "the vehicle does not stream it (check MAV_x_MODE / ODOMETRY)", False
+        missing = [
+            n
+            for n, m in (("LOCAL_POSITION_NED", st.local_position), ("ATTITUDE", st.attitude))
+            if m is None
+        ]
+        text = " and ".join(missing)
+        if st.local_position is None and st.attitude is not None:
+            is_ardu = d is not None and d.autopilot is dl.Autopilot.ARDUPILOT
+            ekf = (
+                f"; EKF_STATUS_REPORT flags 0x{st.ekf_flags:04x}"
+                if st.ekf_flags is not None
+                else ""
+            )
+            why = (
+                "ATTITUDE arrives but no local position: "
+                + (
+                    "ArduPilot sends LOCAL_POSITION_NED only once its EKF origin is set "
+                    "(GPS fix; about 20 s after boot)"
+                    if is_ardu
+                    else "the vehicle has no local position estimate yet"
+                )
+                + ekf
+            )
+            return text, why, True
+        if missing == ["ATTITUDE"]:
+            return text, "the vehicle sends local position but not ATTITUDE (stream rates)", False
+        return (
+            text,
+            "nothing but heartbeats arrives: the vehicle does not stream them (check the "
+            "stream-rate parameters SRx_ / MAV_x_MODE, or whether another link took them)",
+            False,
+        )
 
     def _wait_ready(self) -> None:
         d = self.dialect
@@ -476,12 +591,22 @@ class Flight:
         """Wait for the altitude (PX4: climbing with velocity setpoints)."""
         assert self.link is not None
         tol = max(0.1, 0.05 * alt)
-        deadline = time.monotonic() + self._wall(self.opts.takeoff_timeout_s)
+        t_start = time.monotonic()
+        deadline = t_start + self._wall(self.opts.takeoff_timeout_s)
         settled_since: float | None = None
+        next_report = t_start + CLIMB_REPORT_EVERY_S
         while True:
             self._check_stop()
             self._watch_mode("take-off")
             x = self._local_state()
+            if x is not None and time.monotonic() >= next_report:  # progress, rate-limited
+                next_report = time.monotonic() + CLIMB_REPORT_EVERY_S
+                self.say(
+                    f"{'climbing' if climb else 'taking off'}: {float(x[0][2]):.2f} m of {alt:g} m"
+                    f", vertical speed {float(x[0][6]):+.2f} m/s, "
+                    f"{time.monotonic() - t_start:.0f} s (of at most "
+                    f"{self.opts.takeoff_timeout_s:g} s vehicle time)"
+                )
             if x is not None and abs(float(x[0][2]) - alt) < tol and abs(float(x[0][6])) < 0.1:
                 settled_since = x[1] if settled_since is None else settled_since
                 if x[1] - settled_since >= 0.5:  # settled for 0.5 s of vehicle time
@@ -505,6 +630,7 @@ class Flight:
         assert d is not None and link is not None
         alt = self._takeoff_alt()
         self._check_reference_altitude(alt)
+        self._check_fence_start()
         st = link.state
         x = self._local_state()
         if st.armed and self._in_flight_mode() and x is not None and x[0][2] >= 0.8 * alt:
@@ -569,8 +695,10 @@ class Flight:
         hb_age = time.monotonic() - st.heartbeat.wall_s
         if hb_age > self._wall(self.opts.link_lost_s):
             raise LinkLostError(
-                f"no vehicle HEARTBEAT for {hb_age:.1f} s (wall) during {phase}: link lost; "
-                "holding, then " + self.opts.on_exit
+                f"no vehicle HEARTBEAT for {hb_age:.1f} s (wall) during {phase}: link lost"
+                + (f" ({self.link.down})" if self.link.down else "")  # type: ignore[union-attr]
+                + "; trying "
+                + self.opts.on_exit
             )
         if not self._in_flight_mode() or not st.armed:
             self._commanding = False
@@ -628,6 +756,7 @@ class Flight:
             if o.origin == "start"
             else frames.Anchor.identity()
         )
+        self._place_fence(x0)
         meta = {
             "name": f"{sc.name}-flight",
             "scenario_name": sc.name,
@@ -663,7 +792,6 @@ class Flight:
         last_x_s = x0.copy()
         k = 0
         stale = False
-        stale_since: float | None = None
         while k < n_steps:
             self._check_stop()
             t_k = T0 + k * dt
@@ -676,6 +804,7 @@ class Flight:
                     break
                 if self.vclock.now() > t_k + o.stale_s:
                     link.poll(0.0)  # drain what arrived meanwhile before calling it stale
+                    self._watch_mode("the flight")  # a mode change may have come with it
                     ts = self._sample_time()
                     got = ts is not None and ts >= t_k - tol
                     break
@@ -686,12 +815,15 @@ class Flight:
                 # stale telemetry: bounded zero-velocity hold, warn, re-request the streams
                 stale = True
                 self._send_hold()
+                self._note_sent(np.zeros(4), t_ctrl, "hold")
                 age = self.vclock.now() - (self._sample_time() or T0)
-                stale_since = t_k if stale_since is None else stale_since
-                if self.vclock.now() - stale_since > o.link_lost_s:
+                if age > o.link_lost_s:  # no telemetry for link_lost_s (vehicle s)
                     raise LinkLostError(
                         f"no telemetry for {age:.1f} s (> --link-lost {o.link_lost_s:g} s): "
-                        "link lost; holding, then " + o.on_exit
+                        "link lost"
+                        + (f" ({link.down})" if link.down else "")
+                        + "; trying "
+                        + o.on_exit
                     )
                 self.warn(
                     "stale",
@@ -702,7 +834,9 @@ class Flight:
                 r_k = ref.sample(np.array([t_ctrl]), psi_hint=psi_ref_hint).state[0]
                 hold = SimpleNamespace(
                     status=SimpleNamespace(value="telemetry_stale"),
-                    fallback=SimpleNamespace(value="hold"),
+                    # a hold on stale telemetry is not a controller fallback: counted in
+                    # loop["hold_samples"], not in the metrics' fallback_steps
+                    fallback=SimpleNamespace(value="none"),
                     stability=None,
                     timing=None,
                 )
@@ -724,13 +858,16 @@ class Flight:
             if stale:
                 self.notice(f"telemetry back at t = {t_ctrl:.1f} s: resuming control")
                 stale = False
-                stale_since = None
             x_s = self.anchor.to_scenario(x_local)
             x_s[3] = psi_prev + frames.wrap_pi(float(x_s[3]) - psi_prev)
             psi_prev = float(x_s[3])
+            self._check_fence_measured(x_s, x_local, t_ctrl)
             res = self._controller_step(ctrl, lbsc, x_s, t_ctrl, prepared)
+            self._check_fence_prediction(res, x_local, t_ctrl)
             u0 = np.clip(np.asarray(res.u0, dtype=float), -sc.nmpc.u_max, sc.nmpc.u_max)
-            self._send_command(sp.scaled_command(u0, scale), float(x_local[3]))
+            self._send_command(sp.scaled_command(u0, scale), self._acting_yaw(res, x_s, x_local))
+            from_lbsc = getattr(res.fallback, "value", "") == "bridge_lbsc"
+            self._note_sent(u0, t_ctrl, "lbsc" if from_lbsc else "ctrl")
             send_wall = self._last_sp_wall
             last_x_s = x_s
             r_k = ref.sample(np.array([t_ctrl]), psi_hint=psi_ref_hint).state[0]
@@ -742,6 +879,31 @@ class Flight:
                 ctrl.prepare(k * dt)  # preparation between samples
                 prepared = True
         return rec, "duration reached"
+
+    def _acting_yaw(self, res: Any, x_s: Array, x_local: Array) -> float:
+        """Local yaw (rad) to rotate the body command into LOCAL_NED with: the yaw the model
+        predicts for the middle of the sample over which the command acts (after the dead
+        time), since the autopilot keeps a LOCAL_NED velocity fixed while the vehicle turns,
+        where the model's command is body-fixed (on ArduCopter SITL's lemniscate this took the
+        tail RMSE from 0.025 to 0.015 m). Without a dead time (or a prediction): the measured
+        yaw."""
+        x_pred = getattr(res, "x_pred", None)
+        if x_pred is None or not self._ctrl_shift_s:
+            return float(x_local[3])
+        # the yaw at the middle of the sample over which the command acts
+        psi_act = float(x_pred[0, 3]) + 0.5 * self.sc.dt_s * float(x_pred[0, 7])
+        return float(x_local[3]) + psi_act - float(x_s[3])
+
+    def _note_sent(self, u0: Array, t: float, source: str) -> None:
+        """Keep the controllers' dead-time histories true to what was sent at ``t``
+        (``source``: "ctrl", "lbsc" (the bridge's fallback) or "hold"): each controller hears
+        every command it did not produce itself. A hold also resets their disturbance
+        estimates (``holding``: the prediction error there is not the model's)."""
+        holding = source == "hold"
+        if source != "ctrl":
+            self._ctrl.note_sent(u0, t, holding=holding)
+        if source != "lbsc":
+            self._lbsc.note_sent(u0, t, holding=holding)
 
     def _request_streams_quick(self) -> None:
         """Re-request the telemetry without waiting for ACKs (while holding)."""
@@ -770,6 +932,148 @@ class Flight:
         s["send_wall_s"].append(self._last_sp_wall)
         s["clock_rate"].append(self.vclock.rate)
 
+    # -- geofence (bridge.fence) -----------------------------------------------------------------
+    def _fence_t_end(self) -> float:
+        """Last reference time the flight uses: duration + horizon (+ the model's dead time), s."""
+        sc = self.sc
+        delay = float(getattr(sc.controller_vehicle, "max_delay_s", 0.0) or 0.0)
+        return (sc.n_steps + sc.nmpc.horizon) * sc.dt_s + delay
+
+    def _plan_fence(self) -> fz.Fence | None:
+        """The flight's fence (None with --no-fence): the --fence parts, the rest derived from
+        the reference path, placed as the flight will place it (``--origin start``: altitude =
+        scenario z + take-off altitude - the scenario's start z; ``--origin local``: z)."""
+        if self.fence_spec is None:
+            return None
+        sc = self.sc
+        alt = self._takeoff_alt()
+        off = alt - float(sc.x0[2]) if self.opts.origin == "start" else 0.0
+        return fz.derive_fence(
+            sc.reference(), self._fence_t_end(), sc.x0, off, alt, self.fence_spec
+        )
+
+    def _check_fence_before_arming(self) -> None:
+        """Before connecting: the whole reference path must lie inside the fence (else exit 2)."""
+        fence = self.fence = self._plan_fence()
+        if fence is None:
+            self.say("geofence off (--no-fence)")
+            return
+        chk = fence.check_path(self.sc.reference(), self._fence_t_end())
+        margin = chk.worst.margin_m if chk.worst is not None else None
+        self.fence_report.update(fence=fence.as_dict(), path_margin_m=margin)
+        if chk.first_breach is not None:
+            self.fence_report["refused"] = chk.first_breach.as_dict()
+            default = self._plan_default_fence()
+            hint = (
+                f"the default fence of this scenario is --fence '{default.spec()}'; "
+                if default is not None
+                and default.check_path(self.sc.reference(), self._fence_t_end()).ok
+                else ""
+            )
+            first, worst = chk.first_breach, chk.worst
+            assert worst is not None
+            raise FenceRefusedError(
+                f"geofence: the scenario's reference path leaves the fence ({fence.describe()}) "
+                f"at t = {first.t_s:.2f} s ({first.bound}); farthest out: {worst.describe()}. "
+                f"Refused before arming (nothing armed). Widen --fence ({hint}see "
+                "'rti-nmpc fly --help'), change --takeoff-alt, or pass --no-fence"
+            )
+        self.say(
+            f"geofence: {fence.describe()}; the reference path stays {margin:.2f} m inside"
+            if margin is not None
+            else f"geofence: {fence.describe()}"
+        )
+
+    def _plan_default_fence(self) -> fz.Fence | None:
+        try:
+            sc, alt = self.sc, self._takeoff_alt()
+            off = alt - float(sc.x0[2]) if self.opts.origin == "start" else 0.0
+            return fz.derive_fence(sc.reference(), self._fence_t_end(), sc.x0, off, alt)
+        except (ValueError, BridgeError):
+            return None
+
+    def _check_fence_start(self) -> None:
+        """``--origin local``, before arming: the vehicle must be inside the fence horizontally
+        (with ``--origin start`` the fence is centred on it by construction)."""
+        fence, x = self.fence, self._local_state()
+        if fence is None or self.opts.origin != "local" or x is None:
+            return
+        mid_z = 0.5 * (fence.min_alt_m + fence.max_alt_m) - fence.alt_offset_m  # altitude aside
+        m = fence.margin(np.array([float(x[0][0]), float(x[0][1]), mid_z]))
+        if not m.inside:
+            self.fence_report["refused"] = m.as_dict()
+            raise FenceRefusedError(
+                f"geofence: the vehicle is outside the fence before take-off ({fence.describe()}, "
+                f"--origin local): {m.describe()}. Refused before arming (nothing armed); move it "
+                "inside, widen --fence, or use --origin start"
+            )
+
+    def _place_fence(self, x0: Array) -> None:
+        """At the start of control: the fence placed with the flight's actual anchor."""
+        if self.fence is None:
+            return
+        f = self.fence_flight = self.fence.placed(x0[:2], self.anchor.offset_m[2])
+        self.fence_report["fence"] = f.as_dict()
+        chk = f.check_path(self.sc.reference(), self._fence_t_end())
+        if chk.first_breach is not None:
+            self.warn(
+                "fence-path",
+                "geofence: at the altitude control starts at, the reference path leaves the "
+                f"fence: {chk.first_breach.describe()}; the flight will hold and "
+                f"{self.opts.on_exit} there",
+                0.0,
+            )
+
+    def _fence_breach(
+        self, what: str, b: fz.FenceMargin, x_local: Array, t_s: float
+    ) -> FenceBreachError:
+        """Hold zero velocity now, record the breach, and the error that ends the flight."""
+        self._send_hold()
+        loc = [float(v) for v in x_local[:3]]
+        # t_s: the flight time of the sample; the breach's own t_s is the (predicted) point's
+        self.fence_report["breach"] = {
+            "kind": what,
+            **b.as_dict(),
+            "point_t_s": b.t_s,
+            "t_s": t_s,
+            "local_enu_m": loc,
+        }
+        err = FenceBreachError(
+            f"geofence: {what} left the fence at t = {t_s:.2f} s: {b.describe()}; vehicle at "
+            f"local ENU ({loc[0]:+.2f}, {loc[1]:+.2f}, {loc[2]:+.2f}) m; holding zero velocity, "
+            f"then {self.opts.on_exit}"
+        )
+        self.notice(f"FENCE: {err}")  # at once (the hold and the exit action follow)
+        return err
+
+    def _check_fence_measured(self, x_s: Array, x_local: Array, t_s: float) -> None:
+        f = self.fence_flight
+        if f is None:
+            return
+        chk = f.check_points(x_s[None, :3], [t_s])
+        if chk.first_breach is not None:
+            raise self._fence_breach("the measured position", chk.first_breach, x_local, t_s)
+
+    def _check_fence_prediction(self, res: Any, x_local: Array, t_s: float) -> None:
+        f = self.fence_flight
+        x_pred = getattr(res, "x_pred", None)
+        if f is None or x_pred is None:
+            return
+        # x_pred[0] is at StepResult.t_s: the measurement's time plus the model's dead time
+        t0 = getattr(res, "t_s", None)
+        t0 = float(t0) if isinstance(t0, (int, float)) and math.isfinite(t0) else t_s
+        chk = f.check_prediction(x_pred, t0, self.sc.dt_s)
+        b = chk.first_breach
+        if b is not None:
+            ahead = (b.t_s if b.t_s is not None else t_s) - t_s
+            raise self._fence_breach(
+                f"the controller's predicted trajectory (sample {b.index} of "
+                f"{len(x_pred) - 1}, {ahead:.2f} s ahead)",
+                b,
+                x_local,
+                t_s,
+            )
+
     def _check_reference_altitude(self, alt: float) -> None:
         """Refuse (before arming) a scenario whose reference would pass below ``min_alt_m``."""
         sc = self.sc
@@ -785,8 +1089,14 @@ class Flight:
             )
 
     # -- the end --------------------------------------------------------------------------------
-    def _finish(self) -> None:
-        """Hold for ``hold_s`` (vehicle), then the exit action. Never raises; bounded."""
+    def _finish(self, link_lost: bool = False) -> None:
+        """Hold for ``hold_s`` (vehicle), then the exit action (LAND: then wait for touchdown
+        and disarm, bounded by ``land_timeout_s``). Never raises; bounded.
+
+        ``link_lost``: the vehicle is not heard any more: no hold (nothing would confirm it, and
+        ArduPilot/PX4 stop on their own setpoint timeout), one short attempt at the exit
+        action, no landing wait.
+        """
         link, d, o = self.link, self.dialect, self.opts
         if link is None or d is None:
             return
@@ -795,6 +1105,9 @@ class Flight:
             self._commanding = False
             link.idle_hook = None
             self._disarm_if_still_on_ground()
+            return
+        if link_lost:
+            self._exit_action_once()
             return
         try:
             self.say(f"holding zero velocity for {o.hold_s:g} s")
@@ -817,7 +1130,13 @@ class Flight:
             )
             if r == dl.MAV_RESULT_ACCEPTED:
                 self.say(f"{o.on_exit}: mode {d.mode_name(mode)}")
+                self.landing = {"action": o.on_exit, "accepted": True}
+                if o.on_exit == "land" and o.land_timeout_s > 0:
+                    self._commanding = False
+                    link.idle_hook = None
+                    self._wait_landed(mode)
             else:
+                self.landing = {"action": o.on_exit, "accepted": False, "result": int(r)}
                 self.warn(
                     "exit",
                     f"{d.mode_name(mode)} refused ({dl.MAV_RESULT_NAMES.get(r, r)}); "
@@ -825,12 +1144,103 @@ class Flight:
                     0.0,
                 )
         except (BridgeError, OSError) as exc:
+            self.landing.setdefault("action", o.on_exit)
+            self.landing.setdefault("accepted", False)
+            self.landing["error"] = str(exc)
             self.warn(
                 "exit", f"could not complete the exit action: {exc}; take over with the GCS/RC", 0.0
             )
         finally:
             self._commanding = False
             link.idle_hook = None
+
+    def _exit_action_once(self) -> None:
+        """Link lost: send the exit action once (short ACK wait, one retry). Never raises."""
+        link, d, o = self.link, self.dialect, self.opts
+        assert link is not None and d is not None
+        self._commanding = False
+        link.idle_hook = None
+        mode = d.exit_mode(o.on_exit)
+        self.landing = {"action": o.on_exit, "accepted": False, "link_lost": True}
+        if mode is None:
+            return
+        try:
+            r = link.command(
+                d.set_mode_command(mode),
+                timeout_s=min(0.5, o.command_timeout_s),
+                retries=1,
+                what=f"set mode {d.mode_name(mode)}",
+            )
+            self.landing["accepted"] = r == dl.MAV_RESULT_ACCEPTED
+            self.say(
+                f"link lost: {o.on_exit} (mode {d.mode_name(mode)}) "
+                + ("accepted" if r == dl.MAV_RESULT_ACCEPTED else "refused")
+            )
+        except (BridgeError, OSError) as exc:
+            self.landing["error"] = str(exc)
+            self.warn(
+                "exit",
+                f"link lost: the exit action ({o.on_exit}) got no answer ({exc}); the vehicle's "
+                "own failsafe (setpoint timeout, GCS/RC loss) has to act: take over with the "
+                "GCS/RC",
+                0.0,
+            )
+
+    def _on_ground(self) -> bool:
+        """Touchdown: EXTENDED_SYS_STATE says on ground, or (without it) the altitude above the
+        local origin is below 0.2 m and the vertical speed below 0.2 m/s."""
+        st = self.link.state  # type: ignore[union-attr]
+        if st.landed_state is not None:
+            return st.landed_state == MAV_LANDED_STATE_ON_GROUND
+        x = self._local_state()
+        return x is not None and float(x[0][2]) < 0.2 and abs(float(x[0][6])) < 0.2
+
+    def _wait_landed(self, land_mode: int) -> None:
+        """After LAND was accepted: wait (``land_timeout_s`` vehicle s) for touchdown and
+        disarm; report both (console and ``self.landing``). Never raises."""
+        link, d, o = self.link, self.dialect, self.opts
+        assert link is not None and d is not None
+        rep = self.landing
+        rep.update(touchdown=False, disarmed=False, timed_out=False, timeout_s=o.land_timeout_s)
+        self.say(f"landing: waiting up to {o.land_timeout_s:g} s for touchdown and disarm")
+        t0 = self.vclock.now()
+        deadline = time.monotonic() + self._wall(o.land_timeout_s)
+        entered = False  # the heartbeat may still show the old mode right after the ACK
+        while True:
+            link.poll(min(0.05, self._period(0.05)))
+            el = self.vclock.now() - t0
+            if not rep["touchdown"] and (self._on_ground() or not link.state.armed):
+                rep.update(touchdown=True, touchdown_after_s=el)
+                self.say(f"touchdown {el:.1f} s after LAND (altitude {self._altitude():.2f} m)")
+            if not link.state.armed:
+                rep.update(disarmed=True, disarmed_after_s=el)
+                self.say(f"disarmed {el:.1f} s after LAND")
+                break
+            mode = link.state.custom_mode
+            entered = entered or (mode is not None and d.same_mode(mode, land_mode))
+            if entered and mode is not None and not d.same_mode(mode, land_mode):
+                rep["left_land_mode"] = d.mode_name(mode)
+                self.warn(
+                    "land",
+                    f"the vehicle left {d.mode_name(land_mode)} while landing (now "
+                    f"{d.mode_name(mode)}): someone else has control; stopped waiting",
+                    0.0,
+                )
+                break
+            if time.monotonic() >= deadline:
+                rep["timed_out"] = True
+                ls = link.state.landed_state
+                self.warn(
+                    "land",
+                    f"no {'disarm' if rep['touchdown'] else 'touchdown'} within --land-timeout "
+                    f"{o.land_timeout_s:g} s after LAND (altitude {self._altitude():.2f} m, "
+                    f"landed state {LANDED_STATE_NAMES.get(ls, ls) if ls is not None else '?'}"
+                    ", still armed): watch the vehicle and take over with the GCS/RC",
+                    0.0,
+                )
+                break
+        alt = self._altitude()
+        rep["final_altitude_m"] = alt if math.isfinite(alt) else None
 
     def _disarm_if_still_on_ground(self) -> None:
         """We armed it, it never took off (error or Ctrl-C during set-up): disarm (bounded)."""
@@ -917,7 +1327,7 @@ class Flight:
         """Build the controllers before connecting: the first solve sets the QP up (tens to
         hundreds of ms), which must not happen while the vehicle waits for setpoints."""
         sc = self.sc
-        self._ctrl = make_controller(sc)
+        self._ctrl = make_controller(sc, realtime=True)
         x0 = np.asarray(sc.x0, dtype=float)
         if hasattr(self._ctrl, "reset"):
             # exercise every code path of the loop once (lazy set-up, JIT loading), then forget
@@ -929,6 +1339,7 @@ class Flight:
                 else:
                     self._ctrl.step(x0, k * sc.dt_s)
             self._ctrl.reset()
+        self._ctrl_shift_s = max(resolve_delays(sc.nmpc.dead_time, sc.controller_vehicle))
         self._lbsc = LbscController(sc.controller_vehicle, sc.reference(), sc.nmpc)
         self._lbsc.step(np.asarray(sc.x0, dtype=float), 0.0)
         self._lbsc.reset()
@@ -940,6 +1351,7 @@ class Flight:
         code, message = EXIT_OK, "flight complete"
         try:
             try:
+                self._check_fence_before_arming()
                 self._build_controller()
                 self._connect()
                 self._request_streams()
@@ -956,7 +1368,7 @@ class Flight:
                 code, message = exc.exit_code, str(exc)
             except BridgeError as exc:
                 code, message = exc.exit_code, str(exc)
-                self._finish()
+                self._finish(link_lost=isinstance(exc, LinkLostError))
         finally:
             if rec is None:
                 rec = getattr(self, "_rec_partial", None)
@@ -967,6 +1379,8 @@ class Flight:
             if log is not None:
                 result.metrics = compute_metrics(log)
             result.loop = self._loop_stats()
+            result.fence = self.fence_report
+            result.landing = self.landing
             if self.link is not None:
                 result.link = self.link.stats.as_dict()
             self._write_outputs(result)

@@ -94,7 +94,7 @@ def _add_overrides(p: argparse.ArgumentParser) -> None:
     g.add_argument("--seed", type=int, metavar="K", help="measurement-noise seed")
     g.add_argument(
         "--dead-time",
-        type=_dead_time,
+        type=dead_time_arg,
         metavar="auto|off|S",
         help="controller's dead-time compensation: auto (the vehicle's delay_s), off, or seconds",
     )
@@ -111,7 +111,7 @@ def _add_overrides(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _dead_time(text: str) -> float | str:
+def dead_time_arg(text: str) -> float | str:
     """argparse type of ``--dead-time``: auto, off or seconds >= 0."""
     if text in ("auto", "off"):
         return text

@@ -17,6 +17,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -30,20 +31,25 @@ from .scenario import Scenario
 ProgressFn = Callable[[int, int], None]
 
 
-def make_controller(sc: Scenario) -> Any:
-    """The controller of the scenario (nominal model, the scenario's reference)."""
+def make_controller(sc: Scenario, realtime: bool = False) -> Any:
+    """The controller of the scenario (nominal model, the scenario's reference).
+
+    Offline (``realtime=False``) OSQP's wall-clock time limit is off, so that a simulation
+    gives the same numbers however loaded the machine is (the iteration cap still bounds a
+    solve); a flight (``realtime=True``) keeps the configured limit."""
     ref = sc.reference()
+    cfg = sc.nmpc if realtime else replace(sc.nmpc, osqp=replace(sc.nmpc.osqp, time_limit_s=0.0))
     if sc.controller_kind == "lbsc":
-        return LbscController(sc.controller_vehicle, ref, sc.nmpc)
+        return LbscController(sc.controller_vehicle, ref, cfg)
     if sc.controller_kind == "sqp":
         return SqpController(
             sc.controller_vehicle,
             ref,
-            sc.nmpc,
+            cfg,
             max_iterations=sc.sqp_max_iterations,
             tol=sc.sqp_tol,
         )
-    return RtiController(sc.controller_vehicle, ref, sc.nmpc)
+    return RtiController(sc.controller_vehicle, ref, cfg)
 
 
 def make_plant(sc: Scenario) -> Plant:
