@@ -8,7 +8,7 @@ import pytest
 from bridge import dialect as dl
 from bridge import setpoint as sp
 from bridge.mavlink_io import Link
-from bridge.testing import fast_thread_switching, start_stub
+from bridge.testing import fast_thread_switching, start_stub, wait_until
 
 SPEED = 8.0
 
@@ -154,7 +154,8 @@ def test_type_mask_and_frames_honoured(make):
     )
     msg.coordinate_frame = 12
     link.mav.send(msg)
-    link.poll(0.05)
+    # the stub's thread records it (bounded wait: under load 50 ms was not always enough)
+    assert wait_until(lambda: stub.setpoints[-1].frame == 12, 5.0)
     assert sum(s.obeyed for s in stub.setpoints) >= n_before
     assert not stub.setpoints[-1].obeyed and stub.setpoints[-1].frame == 12
 
