@@ -141,3 +141,26 @@ def test_px4_circle_with_the_identified_file_does_not_limit_cycle(tmp_path):
     print(
         f"px4 circle: tail {m['rmse_pos_tail_m']:.4f} m, saturation {m['saturation_fraction']:.3f}"
     )
+
+
+def test_the_whole_user_path_identify_then_fly_with_that_file(tmp_path):
+    """identify --connect (step test) -> vehicle file -> fly the circle with it, on the same
+    SITL vehicle: the file's dead time is what the controller compensates."""
+    from test_sitl_identify import run_identify
+
+    veh_file = tmp_path / "my-quad.toml"
+    with arducopter_sitl(SPEEDUP) as ac:
+        code, text = run_identify(
+            ["--connect", ac.serial0, "--vehicle", VEHICLE, "--amplitude", "0.5"]
+            + ["--out", str(veh_file)],
+            timeout_s=150.0,
+        )
+        assert code == 0, text[-3000:]
+        fitted = load_vehicle(str(veh_file))
+        assert min(fitted.delays) >= 0.15 and max(fitted.delays) <= 0.35  # SITL: 0.17-0.25 s
+        res = fly_cli(_args(ac.serial0, "circle", str(veh_file), tmp_path, "--log"), timeout_s=180)
+    assert res.returncode == 0, res.output[-3000:]
+    off = offline_metrics("circle", str(veh_file))
+    m = check_tracking(tmp_path, "circle", off)
+    assert m["saturation_fraction"] <= 0.10
+    print(f"identified {fitted.delays} s; circle tail {m['rmse_pos_tail_m']:.4f} m")
