@@ -266,29 +266,16 @@ class DeadTime:
         """The state at ``t + shift_s`` predicted from the measurement ``x`` (8,) at ``t``
         (a new array; the input is not modified), with the inertial velocity disturbance
         ``dist`` (4,: m/s on x, y, z, rad/s on psi; None: none) over the dead time."""
-        predict_kernel(
-            x,
-            t,
-            self.shift_s,
-            self.delays_s,
-            self._sent_t,
-            self._sent_u,
-            self._n,
-            self._plan,
-            self._plan_t0,
-            self._n_plan,
-            self.dt_s,
-            self._s,
-            self._f,
-            self._zero4 if dist is None else dist,
-            self._out,
-        )
-        return self._out.copy()
+        return self._run(x, t, self.shift_s, self._n_plan, dist)
 
     def advance(self, x: Array, t: float, span_s: float, dist: Array | None = None) -> Array:
         """The state at ``t + span_s`` from ``x`` at ``t`` under the recorded commands only
         (a delayed plant of the nominal model, for benchmarks and tests; the disturbance
         estimator's one-step prediction), with the inertial disturbance ``dist`` (4,)."""
+        return self._run(x, t, span_s, 0, dist)
+
+    def _run(self, x: Array, t: float, span_s: float, n_plan: int, dist: Array | None) -> Array:
+        """``predict_kernel`` over ``span_s`` from ``(x, t)``; ``n_plan`` 0 ignores the plan."""
         predict_kernel(
             x,
             t,
@@ -299,7 +286,7 @@ class DeadTime:
             self._n,
             self._plan,
             self._plan_t0,
-            0,
+            n_plan,
             self.dt_s,
             self._s,
             self._f,

@@ -72,6 +72,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from .config import NmpcConfig
 from .deadtime import DeadTime
 from .kernels import jit_kernel
 
@@ -173,6 +174,19 @@ class DisturbanceEstimator:
 
     ``estimate`` (4,) is the current ``d``; :meth:`update` allocates nothing.
     """
+
+    @classmethod
+    def for_config(cls, dead_time: DeadTime, cfg: NmpcConfig) -> DisturbanceEstimator:
+        """The estimator ``cfg`` asks for (``disturbance*`` settings), on ``dead_time``'s
+        command history."""
+        return cls(
+            dead_time,
+            cfg.dt_s,
+            cfg.disturbance_bandwidth_rad_s,
+            cfg.disturbance_max_m_s,
+            "model" if cfg.disturbance == "model" else "velocity",
+            cfg.disturbance_window_s,
+        )
 
     def __init__(
         self,

@@ -45,14 +45,7 @@ class LbscController:
         )
         cfg = self.config
         self._dist_on = cfg.disturbance != "off"
-        self.disturbance = DisturbanceEstimator(
-            self.dead_time,
-            cfg.dt_s,
-            cfg.disturbance_bandwidth_rad_s,
-            cfg.disturbance_max_m_s,
-            "model" if cfg.disturbance == "model" else "velocity",
-            cfg.disturbance_window_s,
-        )
+        self.disturbance = DisturbanceEstimator.for_config(self.dead_time, cfg)
 
     def _sample(self, t: float) -> tuple[ReferenceSamples, int]:
         """The reference at ``t``: a row of a cached grid when ``t`` is on it (the yaw branch

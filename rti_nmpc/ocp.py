@@ -175,14 +175,7 @@ class ShootingController:
         # offset-free tracking (rti_nmpc.disturbance): the estimate d the model uses (zeros
         # when off); updated at each feedback, used by the next preparation too
         self._dist_on = cfg.disturbance != "off"
-        self.disturbance = DisturbanceEstimator(
-            self.dead_time,
-            cfg.dt_s,
-            cfg.disturbance_bandwidth_rad_s,
-            cfg.disturbance_max_m_s,
-            "model" if cfg.disturbance == "model" else "velocity",
-            cfg.disturbance_window_s,
-        )
+        self.disturbance = DisturbanceEstimator.for_config(self.dead_time, cfg)
         self._dist = self.disturbance.estimate
         self._compensating = self.dead_time.active or self._dist_on
         # the command history is needed by the dead-time prediction and the "model" estimate
