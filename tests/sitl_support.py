@@ -590,8 +590,10 @@ def fly_cli(
     timeout_s: float = 180.0,
     on_line: Callable[[str], None] | None = None,
     command: str = "fly",
+    package: str = "bridge",
 ) -> FlyRun:
-    """Run ``python -m bridge <command> ARGS`` (default ``fly``), bounded by ``timeout_s``.
+    """Run ``python -m <package> <command> ARGS`` (default ``bridge fly``; ``sim identify``
+    is ``rti-nmpc identify``), bounded by ``timeout_s``.
 
     Its stdout+stderr are read line by line (each line time-stamped); ``on_line(line)`` is
     called for each, in this thread (fault injection: kill the SITL on "flying ...").
@@ -601,7 +603,7 @@ def fly_cli(
     env = dict(os.environ, PYTHONUNBUFFERED="1", MPLBACKEND="Agg")
     t0 = time.monotonic()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "bridge", command, *args],
+        [sys.executable, "-m", package, command, *args],
         cwd=REPO,
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
@@ -655,7 +657,7 @@ def fly_cli(
     run.wall_s = time.monotonic() - t0
     if timed_out:
         raise AssertionError(
-            f"python -m bridge {command} did not finish within {timeout_s:g} s; output:\n"
+            f"python -m {package} {command} did not finish within {timeout_s:g} s; output:\n"
             + run.output[-4000:]
         )
     return run

@@ -28,17 +28,12 @@ Wall-time bounds only catch hangs.
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 import re
-import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from sitl_support import REPO, arducopter_sitl, px4_sitl
+from sitl_support import arducopter_sitl, fly_cli, px4_sitl
 
 from rti_nmpc import load_vehicle
 
@@ -54,34 +49,11 @@ DELAY_TOL_S = 0.05
 
 
 def run_identify(args: list[str], timeout_s: float) -> tuple[int, str]:
-    """``python -m sim identify ARGS`` (= ``rti-nmpc identify``) in a subprocess, bounded: on
-    timeout SIGINT (the bridge's Ctrl-C path: hold, exit action), then SIGKILL, and fail."""
-    env = dict(os.environ, PYTHONUNBUFFERED="1", MPLBACKEND="Agg")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sim", "identify", *args],
-        cwd=REPO,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-        env=env,
-    )
-    try:
-        out, _ = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGINT)
-        try:
-            out, _ = proc.communicate(timeout=15.0)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            out, _ = proc.communicate()
-        raise AssertionError(
-            f"identify did not finish within {timeout_s:g} s; output:\n"
-            + out.decode(errors="replace")[-4000:]
-        ) from None
-    return int(proc.returncode), out.decode(errors="replace")
+    """``python -m sim identify ARGS`` (= ``rti-nmpc identify``) in a subprocess, bounded
+    (``sitl_support.fly_cli``: on timeout SIGINT, the bridge's Ctrl-C path, then SIGKILL, and
+    fail)."""
+    run = fly_cli(args, timeout_s=timeout_s, command="identify", package="sim")
+    return run.returncode, run.output
 
 
 def check_written(out: Path, doc: dict, axes: str) -> None:
