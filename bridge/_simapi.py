@@ -12,11 +12,19 @@ from typing import Any
 try:
     from sim.cli import dead_time_arg
     from sim.compare import markdown_table, traversal_time, variants_for
+    from sim.log import COLUMNS as LOG_COLUMNS
     from sim.log import LogRecorder, SimLog
     from sim.metrics import compute_metrics, json_safe
     from sim.plant import Gust, Plant, PlantConfig
     from sim.runner import make_controller, run
     from sim.scenario import Scenario, builtin_scenarios, load_scenario
+    from sim.textfmt import (
+        HelpFormatter,
+        check_output_dir,
+        check_output_file,
+        converged_text,
+        num,
+    )
 except ImportError as exc:  # pragma: no cover - only without the sim package
     raise ImportError(
         "the MAVLink bridge needs the rti-nmpc simulator package 'sim' (plant, scenarios, "
@@ -24,19 +32,25 @@ except ImportError as exc:  # pragma: no cover - only without the sim package
     ) from exc
 
 __all__ = [
+    "LOG_COLUMNS",
     "Gust",
+    "HelpFormatter",
     "LogRecorder",
     "Plant",
     "PlantConfig",
     "Scenario",
     "SimLog",
     "builtin_scenarios",
+    "check_output_dir",
+    "check_output_file",
     "compute_metrics",
+    "converged_text",
     "dead_time_arg",
     "json_safe",
     "load_scenario",
     "make_controller",
     "markdown_table",
+    "num",
     "offline_run",
     "traversal_time",
     "variants_for",

@@ -8,12 +8,20 @@ on any argparse sub-parser collection (the main ``rti-nmpc`` CLI dispatches to t
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 from dataclasses import replace
 from typing import Any
 
-from ._simapi import dead_time_arg
+from ._simapi import (
+    HelpFormatter,
+    check_output_dir,
+    check_output_file,
+    converged_text,
+    dead_time_arg,
+    num,
+)
 
 EXIT_CODES = """exit codes:
   0    flight complete (held, then landed/loitered as asked)
@@ -26,7 +34,10 @@ EXIT_CODES = """exit codes:
   5    the vehicle refused (GUIDED/OFFBOARD, arming, take-off) or never became ready
   7    geofence: the measured position or the controller's predicted trajectory left the
        --fence: held zero velocity, then the --on-exit action
-  130  interrupted (Ctrl-C): held, then the --on-exit action
+  129, 130, 143  ended by SIGHUP, SIGINT (Ctrl-C), SIGTERM (128 + the signal number):
+       held, then the --on-exit action, logs written
+  8    two sources claim to be the vehicle (heartbeats from one system/component disagree
+       about mode/armed): held, then the --on-exit action; use MAVLink 2 signing
 """
 
 
@@ -167,7 +178,7 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
         "to the vehicle's pose after take-off (--origin start) or in its local frame "
         "(--origin local).",
         epilog=EXIT_CODES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument(
         "--connect",
@@ -378,6 +389,16 @@ def run_fly(args: argparse.Namespace) -> int:
         no_fence=args.no_fence,
         **link_options(args),
     )
+    try:  # output paths are checked before the flight, not after it
+        if args.json_path:
+            check_output_file(args.json_path, "--json")
+        if args.log_dir:
+            check_output_dir(args.log_dir, "--log")
+        if args.tlog_path:
+            check_output_file(args.tlog_path, "--tlog")
+    except ValueError as exc:
+        print(f"rti-nmpc fly: error: {exc}", file=sys.stderr)
+        return 2
     if args.compare is not None:
         return _run_fly_compare(opts, args.compare or None)
     try:
@@ -389,13 +410,15 @@ def run_fly(args: argparse.Namespace) -> int:
     if not args.quiet and result.metrics:
         m = result.metrics
         lp = result.loop
-        print(
-            f"[fly] rmse_pos = {m.get('rmse_pos_m', float('nan')):.3f} m, "
-            f"converge = {m.get('converge_time_s')}, period jitter p50/p99 = "
-            f"{lp['period_jitter_ms']['p50']}/{lp['period_jitter_ms']['p99']} ms, "
-            f"holds = {lp['hold_samples']}, fallbacks = {m.get('fallback_steps')}",
-            file=sys.stderr,
-        )
+        with contextlib.suppress(OSError, ValueError):  # the console may be gone (SIGHUP)
+            print(
+                f"[fly] rmse_pos = {num(m.get('rmse_pos_m'), 'm')}, "
+                f"{converged_text(m.get('converge_time_s'))}, period jitter p50/p99 = "
+                f"{num(lp['period_jitter_ms']['p50'])}/{num(lp['period_jitter_ms']['p99'])} ms, "
+                f"holds = {lp['hold_samples']}, missed = {lp['missed_samples']}, "
+                f"fallbacks = {m.get('fallback_steps')}",
+                file=sys.stderr,
+            )
     return result.exit_code
 
 
@@ -552,14 +575,23 @@ def run_plant(args: argparse.Namespace) -> int:
         f"{len(pc.gusts)} gust(s). Ctrl-C stops.",
         file=sys.stderr,
     )
-    try:
-        stub.run(args.duration)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        stub.stop()
-        print("\n[plant] stopped", file=sys.stderr)
-    return 0
+    from .signals import ending_signals
+
+    code = 0
+    with ending_signals() as guard:
+        try:
+            stub.run(args.duration)
+        except KeyboardInterrupt as exc:  # Ctrl-C (exit 0: the stub's stop button), SIGTERM,
+            # SIGHUP (128 + the signal number)
+            guard.ending = True
+            signum = getattr(exc, "signum", 2)
+            code = 0 if signum == 2 else int(getattr(exc, "exit_code", 1))
+        finally:
+            guard.ending = True
+            stub.stop()
+            with contextlib.suppress(OSError, ValueError):  # the console may be gone (SIGHUP)
+                print("\n[plant] stopped", file=sys.stderr)
+    return code
 
 
 def build_parser() -> argparse.ArgumentParser:

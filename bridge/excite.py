@@ -18,10 +18,13 @@ Safety (checked every sample, exactly where the bridge checks its own faults):
 
 * the position leaves the box (``box_m`` around the point where the excitation started, on
   every axis) -> zero-velocity hold, the exit action (land/loiter), exit code 6;
-* telemetry older than ``--stale`` -> zero-velocity hold, exit action, exit code 6;
-* the vehicle leaves GUIDED/OFFBOARD or disarms (pilot, GCS, failsafe) -> stop commanding at
-  once, exit code 3 (:class:`bridge.mavlink_io.ModeChangedError`, as ``fly``);
-* Ctrl-C -> hold, exit action, exit code 130.
+* telemetry older than ``--stale`` (vehicle s, widened to at least :data:`STALE_MIN_WALL_S`
+  of wall time on a vehicle clock faster than real time) -> zero-velocity hold, exit action,
+  exit code 6;
+* the vehicle leaves GUIDED/OFFBOARD or disarms (pilot, GCS, failsafe) -> stop commanding
+  (exit code 3, :class:`bridge.mavlink_io.ModeChangedError`), or heartbeats that contradict
+  each other -> hold, exit action, exit code 8, as ``fly``;
+* Ctrl-C, SIGTERM, SIGHUP -> hold, exit action, exit code 130 / 143 / 129.
 
 Everything sent and received goes to a ``.tlog``, which the identification then reads with
 the same code as ``identify --log`` (:mod:`bridge.identify_log`).
@@ -50,6 +53,19 @@ Array = NDArray[np.float64]
 EXIT_ABORTED = 6
 MIN_STEP_S = 1.0
 BOX_FRACTION = 0.6
+
+
+#: the least wall time (s) the stale-telemetry limit of the step test stands for: at a
+#: speed-up of x10 the default 0.25 s of vehicle time is only 25 ms of wall time, which one
+#: scheduling hiccup of the host exceeds (the issue saw 0.28 s against 0.25 s at x10)
+STALE_MIN_WALL_S = 0.05
+
+
+def stale_limit_s(stale_s: float, clock_rate: float) -> float:
+    """The step test's stale limit in vehicle seconds: ``stale_s``, widened so that it is at
+    least :data:`STALE_MIN_WALL_S` of wall time on a vehicle clock running ``clock_rate`` times
+    real time (x1: 0.25 s; x10: 0.5 s of vehicle time)."""
+    return max(float(stale_s), STALE_MIN_WALL_S * max(1.0, float(clock_rate)))
 
 
 class ExcitationAbortedError(BridgeError):
@@ -347,8 +363,7 @@ class ExcitationFlight(Flight):
             "excitation": plan.as_dict(),
             "t0_vehicle_s": T0,
         }
-        rec = LogRecorder(meta)
-        self._rec_partial = rec
+        rec = self._new_recorder(meta)
         link.idle_hook = None  # the loop sends every setpoint itself
         self.say(
             f"excitation from local ENU ({p0[0]:+.2f}, {p0[1]:+.2f}, {p0[2]:+.2f}) m: "
@@ -366,7 +381,9 @@ class ExcitationFlight(Flight):
                 if ts is not None and ts >= t_k - tol:
                     got = True
                     break
-                if self.vclock.now() > t_k + o.stale_s:
+                rate = self.vclock.rate
+                stale_s = stale_limit_s(o.stale_s, rate)
+                if self.vclock.now() > t_k + stale_s:
                     link.poll(0.0)
                     ts = self._sample_time()
                     got = ts is not None and ts >= t_k - tol
@@ -377,9 +394,10 @@ class ExcitationFlight(Flight):
                 self._send_hold()
                 age = self.vclock.now() - (self._sample_time() or T0)
                 raise ExcitationAbortedError(
-                    f"telemetry is {age:.2f} s old (> --stale {o.stale_s:g} s) at t = "
-                    f"{k * dt:.1f} s of the excitation: aborted; holding zero velocity, then "
-                    + o.on_exit
+                    f"telemetry is {age:.2f} s old (> --stale {o.stale_s:g} s"
+                    + (f", {stale_s:.2f} s at x{rate:.3g}" if stale_s > o.stale_s else "")
+                    + f") at t = {k * dt:.1f} s of the excitation: aborted; holding zero "
+                    "velocity, then " + o.on_exit + self._rejected_note()
                 )
             sample = self._local_state()
             assert sample is not None

@@ -24,6 +24,7 @@ from ._simapi import (
     variants_for,
 )
 from .runner import EXIT_OK, Flight, FlightResult, FlyOptions
+from .signals import ending_signals
 
 
 def _slug(label: str) -> str:
@@ -57,6 +58,32 @@ def fly_compare(
     base = opts.scenario if isinstance(opts.scenario, Scenario) else load_scenario(opts.scenario)
     variants = variants_for(base, set_name)
     res = FlyCompareResult(EXIT_OK)
+    with ending_signals() as guard:  # between two flights (nothing flying): stop, write the JSON
+        try:
+            _fly_variants(opts, base, variants, set_name, out, res)
+        except KeyboardInterrupt as exc:
+            guard.ending = True
+            res.exit_code = int(getattr(exc, "exit_code", 130))
+            if out is not None:
+                out.write(f"[fly --compare] interrupted between flights: exit {res.exit_code}\n")
+        guard.ending = True
+    if opts.json_path:
+        p = Path(opts.json_path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        doc = {"scenario": base.name, "source": "mavlink", "runs": res.rows}
+        p.write_text(json.dumps(json_safe(doc), indent=2) + "\n")
+    return res
+
+
+def _fly_variants(
+    opts: FlyOptions,
+    base: Scenario,
+    variants: Any,
+    set_name: str | None,
+    out: TextIO | None,
+    res: FlyCompareResult,
+) -> None:
+    """Fly the variants one after the other into ``res`` (stops after a failed one)."""
     for var in variants:
         sc = base.with_overrides(**var.overrides)
         label = var.label if var.overrides else sc.controller_kind.upper()
@@ -88,9 +115,3 @@ def fly_compare(
             if out is not None:
                 out.write(f"[fly --compare] stopped after {label!r}: exit {result.exit_code}\n")
             break
-    if opts.json_path:
-        p = Path(opts.json_path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        doc = {"scenario": base.name, "source": "mavlink", "runs": res.rows}
-        p.write_text(json.dumps(json_safe(doc), indent=2) + "\n")
-    return res

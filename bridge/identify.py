@@ -29,8 +29,10 @@ autocorrelation (AR(1) factor): indicative, not a guarantee (model error is not 
 
 Refusals (:attr:`AxisFit.ok` False, :attr:`AxisFit.reason` says why): no usable samples, too
 few samples or too short a span, a command or a response that barely varies (too little
-excitation), a time constant at the search bound, a gain that is not positive, or an R^2 below
-``min_r2``.
+excitation), a time constant at the search bound, a gain that is not positive, a delay at the
+upper end of its search, structured residuals (the measured response lags or leads the fitted
+one by more than ``max_shift_s``, see :func:`residual_shift`), or an R^2 below ``min_r2``
+(0.8).
 """
 
 from __future__ import annotations
@@ -69,7 +71,12 @@ class FitSettings:
         min_segment_s: contiguous stretches shorter than this are not used, s.
         min_command_std: least standard deviation of the *physical* command, m/s or rad/s.
         min_response_std: least standard deviation of the measured response, m/s or rad/s.
-        min_r2: least coefficient of determination of the fit.
+        min_r2: least coefficient of determination of the fit (0.8: below it the model
+            explains too little of the response for its numbers to be trusted).
+        max_shift_s: largest time shift between the measured and the fitted response that
+            the residuals may carry (see :func:`residual_shift`), s (default 0.02; None:
+            no limit). A larger one means structured residuals (the response visibly lags
+            or leads the fit), which a delay inside the search range cannot leave: refused.
     """
 
     delay_s: float | None = None
@@ -81,7 +88,8 @@ class FitSettings:
     min_segment_s: float = 1.0
     min_command_std: float = 0.05
     min_response_std: float = 0.02
-    min_r2: float = 0.5
+    min_r2: float = 0.8
+    max_shift_s: float | None = 0.02
 
     def __post_init__(self) -> None:
         if self.delay_s is not None and not (math.isfinite(self.delay_s) and self.delay_s >= 0):
@@ -137,6 +145,8 @@ class AxisFit:
     tau_sd: float = math.nan
     delay_sd: float = math.nan
     residual_rho: float = math.nan
+    residual_shift_s: float = math.nan  # + : the response lags the fit (residual_shift)
+    shift_share: float = math.nan  # share of the residual's energy that shift explains
     r2: float = math.nan
     rms: float = math.nan
     samples: int = 0
@@ -172,6 +182,8 @@ class AxisFit:
             "delay_sd": num(self.delay_sd),
             "r2": num(self.r2),
             "residual_lag1_autocorrelation": num(self.residual_rho),
+            "residual_shift_s": num(self.residual_shift_s),
+            "residual_shift_share": num(self.shift_share),
             "rms": num(self.rms),
             "rms_unit": self.unit,
             "samples": self.samples,
@@ -377,6 +389,32 @@ def ar1_inflation(residual: Array) -> tuple[float, float]:
     return rho, min(10.0, math.sqrt((1.0 + rho) / max(1e-6, 1.0 - rho)))
 
 
+def residual_shift(measured: Array, simulated: Array, dt: float) -> tuple[float, float]:
+    """(shift s, share) of the residual that is a time shift of the fitted response.
+
+    ``measured(t) ~ simulated(t - s)`` to first order gives the residual
+    ``r = measured - simulated ~ -s d(simulated)/dt``; ``s`` is its least-squares value
+    (positive: the measured response *lags* the fit) and ``share`` the fraction of the
+    residual's energy it explains (0..1). At a delay found inside the search range the fit
+    has already taken out any such shift (the cost's slope in the delay is zero there), so
+    a shift of more than a sample or so means the search ended at a bound or in a wrong local
+    minimum, or the command's and the response's clocks disagree: structured residuals."""
+    sim = np.asarray(simulated, dtype=float)
+    y = np.asarray(measured, dtype=float)
+    if sim.size < 3:
+        return math.nan, math.nan
+    ds = np.full(sim.size, np.nan)
+    ds[1:-1] = (sim[2:] - sim[:-2]) / (2.0 * dt)
+    r = y - sim
+    ok = np.isfinite(ds) & np.isfinite(r)
+    if ok.sum() < 10:
+        return math.nan, math.nan
+    rd, dd, rr = float(r[ok] @ ds[ok]), float(ds[ok] @ ds[ok]), float(r[ok] @ r[ok])
+    if dd <= 0 or rr <= 0:
+        return 0.0, 0.0
+    return -rd / dd, rd * rd / (dd * rr)
+
+
 def _best_tau(
     prob: _Problem, delay: float, lo: float, hi: float, grid: int, xatol: float = 1e-6
 ) -> tuple[float, float]:
@@ -513,8 +551,9 @@ def fit_axis(
             delay, tau = d0, tau0
         # polish tau at the chosen delay
         tau, _ = _best_tau(prob, delay, max(tau_lo, tau / 1.1), min(tau_hi, tau * 1.1), 0)
-        if cfg.max_delay_s > 0 and delay >= cfg.max_delay_s - 0.5 * dt:
-            notes.append(f"delay at the search limit ({cfg.max_delay_s:g} s): raise --max-delay")
+    delay_at_max = (
+        cfg.delay_s is None and cfg.max_delay_s > 0 and delay >= cfg.max_delay_s - 0.5 * dt
+    )
     sse, k, n = prob.solve(tau, delay)
     sim, _ = prob.simulate(k, tau, delay)
     res_mask = np.isfinite(sim) & np.isfinite(y)
@@ -523,7 +562,12 @@ def fit_axis(
     r2 = 1.0 - sse / sst if sst > 0 else math.nan
     rms = math.sqrt(sse / n) if n else math.nan
     rho, infl = ar1_inflation(y - sim)
+    shift, share = residual_shift(y, sim, dt)
     k_sd, tau_sd, delay_sd = prob.jacobian_sd(k, tau, delay, sse, cfg.delay_s is None, infl)
+    base.update(
+        residual_shift_s=float(shift),
+        shift_share=float(share),
+    )
     base.update(
         gain=float(k),
         tau_s=float(tau),
@@ -552,13 +596,53 @@ def fit_axis(
             notes=tuple(notes),
             **base,
         )
+    if delay_at_max:
+        return AxisFit(
+            ok=False,
+            reason=f"the delay ended at the search limit ({cfg.max_delay_s:g} s, --max-delay): "
+            "the response lags more than searched, or the command and the response do not "
+            "belong together; raise --max-delay or give --delay",
+            notes=tuple(notes),
+            **base,
+        )
+    max_shift = cfg.max_shift_s if cfg.max_shift_s is not None else math.inf
+    if math.isfinite(shift) and abs(shift) > max_shift and share >= 0.02:
+        lags = shift > 0
+        bound = (
+            " at the search bound"
+            if (cfg.delay_s is None and delay <= 0.5 * dt) or delay_at_max
+            else ""
+        )
+        why = (
+            "the first-order-plus-delay model does not describe this axis, or the search "
+            "ended in a wrong minimum (try --delay)"
+            if lags
+            else "a physical response cannot lead its command: the command's and the "
+            "response's clocks disagree (setpoints stamped late, e.g. on a loaded host at a "
+            "high speed-up), or the log's setpoints are not the ones the vehicle obeyed"
+        )
+        return AxisFit(
+            ok=False,
+            reason=f"structured residuals: the measured response {'lags' if lags else 'leads'} "
+            f"the fitted one by {abs(shift):.3f} s ({100 * share:.0f} % of the residual is "
+            f"that shift; more than --max-shift {max_shift:g} s) with the delay "
+            f"{delay:.3f} s{bound}: {why}",
+            notes=tuple(notes),
+            **base,
+        )
     if not r2 >= cfg.min_r2:
         return AxisFit(
             ok=False,
-            reason=f"poor fit: R^2 = {r2:.3f} < {cfg.min_r2:g} (the response is not explained by "
-            "a first-order lag of the command: noise, disturbances or setpoints not obeyed)",
+            reason=f"poor fit: R^2 = {r2:.3f} < {cfg.min_r2:g} (--min-r2; the response is not "
+            "explained by a first-order lag of the command: noise, disturbances or setpoints "
+            "not obeyed); its K, tau and delay are not to be trusted",
             notes=tuple(notes),
             **base,
+        )
+    if math.isfinite(rho) and rho > 0.9 and r2 < 0.95:
+        notes.append(
+            f"WARNING: structured residuals (lag-1 autocorrelation {rho:.2f}, R^2 {r2:.3f}): "
+            "the model misses part of this axis' response; the +/- are optimistic"
         )
     return AxisFit(ok=True, reason="", notes=tuple(notes), **base)
 

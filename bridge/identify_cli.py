@@ -2,8 +2,10 @@
 
 Two sources, one fit:
 
-* ``--log FILE``: a MAVLink ``.tlog`` (ours or any GCS's) or our ``.npz`` / ``.csv`` log
-  (:mod:`bridge.identify_log` reads and resamples it);
+* ``--log FILE``: a MAVLink ``.tlog`` (ours or any GCS's), an autopilot's onboard log
+  (ArduPilot DataFlash ``.bin``: :mod:`bridge.identify_dataflash`; PX4 ULog ``.ulg``:
+  :mod:`bridge.identify_ulog`) or our ``.npz`` / ``.csv`` log (:mod:`bridge.identify_log`
+  reads and resamples it);
 * ``--connect URL``: fly a short, bounded excitation first (:mod:`bridge.excite`), record it to
   a ``.tlog`` and fit that.
 
@@ -30,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from ._simapi import HelpFormatter, check_output_file
 from .cli import _nonneg, _positive, add_link_arguments, link_options
 from .identify import AXES, UNITS, AxisFit, FitSettings, IdentifyError, UniformData, fit_all
 
@@ -38,18 +41,33 @@ EXIT_REFUSED = 2
 
 EPILOG = """exit codes:
   0    identified; the vehicle file was written (with --out)
-  2    bad command line, unreadable log, or an axis refused (too little excitation, poor fit)
-  1, 3, 4, 5, 130   --connect: the flight's codes, as 'rti-nmpc fly' (3: someone else took
-       control, 4: no heartbeat / link lost, 5: the vehicle refused, 130: Ctrl-C)
+  2    bad command line, unreadable log, or an axis refused (too little excitation, poor fit:
+       R^2 < --min-r2, structured residuals, delay at --max-delay)
+  1, 3, 4, 5, 8, 129, 130, 143   --connect: the flight's codes, as 'rti-nmpc fly' (3: someone
+       else took control, 4: no heartbeat / link lost, 5: the vehicle refused, 8: two sources
+       claim to be the vehicle, 129/130/143: SIGHUP/Ctrl-C/SIGTERM; held, then landed)
   6    --connect: the excitation was aborted (left the box, stale telemetry): held, then landed
 
 examples:
   rti-nmpc identify --log flight.tlog --out my-quad.toml
   rti-nmpc identify --log flight.tlog --axes u,v --delay 0.3
+  rti-nmpc identify --log 00000042.BIN --axes u,v,w --out my-quad.toml   (ArduPilot SD card)
+  rti-nmpc identify --log log_7_2025-7-1-10-00-00.ulg --out my-quad.toml (PX4 SD card)
   rti-nmpc identify --connect tcp:127.0.0.1:5760 --out my-quad.toml      (ArduCopter SITL)
   rti-nmpc identify --connect udpin:127.0.0.1:14540 --out my-quad.toml   (PX4 offboard link)
   rti-nmpc fly --connect tcp:127.0.0.1:5760 --scenario circle --vehicle my-quad.toml
 """
+
+
+def _nonneg_seconds(text: str) -> float:
+    """argparse type: seconds >= 0 (inf allowed: never refuse)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if math.isnan(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give seconds >= 0")
+    return v
 
 
 def _unit(text: str) -> float:
@@ -109,11 +127,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="identify K/tau/delay per axis from a flight log or a guided step test",
         description="Fit the first-order velocity-command model of SPEC section 1 "
         "(v_dot = (-v + K u(t - delay)) / tau per body axis u, v, w, r) to a flight: a MAVLink "
-        ".tlog (ours or any ground station's) or our .npz/.csv log (--log), or a short bounded "
+        ".tlog (ours or any ground station's), an onboard log (DataFlash .bin, ULog .ulg) or "
+        "our .npz/.csv log (--log), or a short bounded "
         "excitation flown now (--connect). Reports K, tau, delay, R^2, residual RMS and the data "
         "used per axis; writes a vehicle TOML that every other command reads.",
         epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("log_positional", nargs="?", metavar="LOG", help="same as --log")
     src = p.add_argument_group("source (one of)")
@@ -121,7 +140,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--log",
         default=None,
         metavar="FILE",
-        help="a .tlog (MAVLink telemetry log) or our .npz/.csv flight/simulation log",
+        help="a .tlog (MAVLink telemetry log), an onboard log (ArduPilot DataFlash .bin, PX4 "
+        "ULog .ulg) or our .npz/.csv flight/simulation log",
     )
     src.add_argument(
         "--connect",
@@ -196,7 +216,20 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="refuse an axis with fewer usable samples (default 50)",
     )
     fit.add_argument(
-        "--min-r2", type=_unit, default=0.5, metavar="X", help="refuse a fit below this R^2"
+        "--min-r2",
+        type=_unit,
+        default=0.8,
+        metavar="X",
+        help="refuse a fit below this R^2 (default 0.8)",
+    )
+    fit.add_argument(
+        "--max-shift",
+        type=_nonneg_seconds,
+        default=0.02,
+        metavar="S",
+        help="refuse a fit whose residuals are the fitted response shifted in time by more "
+        "than S seconds (the response visibly lags or leads the fit; default 0.02; inf: "
+        "never)",
     )
     out = p.add_argument_group("output")
     out.add_argument("--out", default=None, metavar="VEHICLE.toml", help="write the vehicle here")
@@ -234,7 +267,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         choices=("auto", "sent", "reported"),
         default="auto",
         help="commands from SET_POSITION_TARGET_LOCAL_NED sent to the vehicle or its "
-        "POSITION_TARGET_LOCAL_NED reports (default auto: sent if any)",
+        "POSITION_TARGET_LOCAL_NED reports (default auto: sent if any); .bin: GUIP or "
+        "'reported' PSCx.DV + RATE.YDes; .ulg: trajectory_setpoint or 'reported' "
+        "vehicle_local_position_setpoint + vehicle_rates_setpoint",
     )
     lg.add_argument(
         "--start",
@@ -351,6 +386,12 @@ def report_header(data: UniformData) -> str:
             f"{i.get('setpoints_used')} setpoints "
             f"({', '.join(f'{k} x{v}' for k, v in (i.get('setpoint_frames') or {}).items())}), "
             f"vehicle clock x{float(i.get('clock_rate') or 1):.3g}"
+        )
+    elif i.get("kind") in ("dataflash", "ulog"):  # onboard logs (bridge.identify_dataflash/_ulog)
+        bits.append(
+            f"{i.get('kind')} log of {i.get('firmware') or i.get('autopilot')}: "
+            f"{i.get('telemetry')} every {1e3 * float(i.get('telemetry_period_s') or 0):.0f} ms, "
+            f"{i.get('setpoints_used')} setpoints from {i.get('setpoints')}, autopilot clock"
         )
     else:
         bits.append(f"{i.get('samples')} samples every {i.get('sample_period_s')} s")
@@ -562,6 +603,14 @@ def run(args: argparse.Namespace) -> int:
         return _error("give the log once (--log FILE or a positional LOG, not both)")
     if (log_path is None) == (args.connect is None):
         return _error("give exactly one source: --log FILE or --connect URL")
+    try:  # output paths are checked before the (possibly flown) identification
+        for option, value in (("--out", args.out), ("--json", args.json_path)):
+            if value:
+                check_output_file(value, option)
+        if args.plot:
+            check_output_file(args.plot, "--plot")
+    except ValueError as exc:
+        return _error(exc)
     try:
         base = load_vehicle(args.vehicle)
     except (OSError, RtiNmpcError) as exc:
@@ -574,6 +623,7 @@ def run(args: argparse.Namespace) -> int:
             min_command_std=args.min_command_std,
             min_response_std=args.min_response_std,
             min_r2=args.min_r2,
+            max_shift_s=args.max_shift,
             min_samples=max(5, args.min_samples),
         )
     except ValueError as exc:

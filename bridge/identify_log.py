@@ -1,5 +1,9 @@
 """Read a flight for identification: a MAVLink ``.tlog`` or our per-sample ``.npz`` / ``.csv`` log.
 
+(The autopilots' onboard logs, DataFlash ``.bin`` and ULog ``.ulg``, are read by
+:mod:`bridge.identify_dataflash` and :mod:`bridge.identify_ulog` into the same
+:class:`Recording`; :func:`read_any` dispatches.)
+
 Everything ends as :class:`bridge.identify.UniformData`: the physical velocity / yaw-rate
 setpoint and the measured response per body axis (controller frame: u forward, v left, w up,
 r yaw rate counter-clockwise; :mod:`bridge.frames` does every conversion) on one uniform grid
@@ -83,10 +87,14 @@ FRAME_LABELS = {
     12: "BODY_FRD",
 }
 UNSUPPORTED_SUFFIXES = {
-    ".bin": "an ArduPilot DataFlash (onboard) log",
-    ".px4log": "a PX4 onboard log",
-    ".ulg": "a PX4 ULog (onboard) log",
+    ".px4log": "a PX4 onboard log of the old (pre-ULog) format",
 }
+#: onboard logs, read by their own modules (same Recording): suffix -> "module:function"
+ONBOARD_READERS = {
+    ".bin": "bridge.identify_dataflash:read_dataflash",
+    ".ulg": "bridge.identify_ulog:read_ulog",
+}
+ULOG_MAGIC = b"ULog\x01\x12\x35"
 
 
 class LogError(IdentifyError):
@@ -353,8 +361,9 @@ def read_npz(path: str | Path) -> Recording:
     try:
         log = SimLog.load(p)
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        why = str(exc).removeprefix(f"{p}: ")  # SimLog.load names the file itself
         raise LogError(
-            f"{p}: not a log written by 'rti-nmpc fly --log' / 'sim --out': {exc}"
+            f"{p}: not a log written by 'rti-nmpc fly --log' / 'sim --out': {why}"
         ) from None
     hold = np.array([str(f) == "hold" for f in log.fallback], dtype=bool)
     return recording_from_samples(
@@ -388,7 +397,10 @@ def read_csv(path: str | Path) -> Recording:
             f"{', '.join(need)}; has {have})"
         )
 
-    def num(v: str) -> float:
+    def num(v: str | None) -> float:
+        # None: a row cut mid-line (a killed run's last line) lacks the later columns
+        if v is None:
+            return math.nan
         try:
             return float(v)
         except ValueError:
@@ -949,7 +961,9 @@ def read_any(
     telemetry: str = "auto",
     setpoints: str = "auto",
 ) -> Recording:
-    """Dispatch on the file: ``.npz``, ``.csv``, otherwise a MAVLink telemetry log."""
+    """Dispatch on the file: ``.npz``, ``.csv``, an onboard log (``.bin`` DataFlash:
+    :mod:`bridge.identify_dataflash`; ``.ulg`` ULog: :mod:`bridge.identify_ulog`; also when
+    misnamed, by their first bytes), otherwise a MAVLink telemetry log."""
     p = Path(path)
     if not p.is_file():
         raise LogError(f"{p}: no such file")
@@ -965,9 +979,19 @@ def read_any(
     if suffix == ".csv":
         return read_csv(p)
     with p.open("rb") as fh:
-        head = fh.read(4)
-    if head[:3] == b"\xa3\x95\x80" or head[:2] == b"\xa3\x95":
-        raise LogError(f"{p}: this is an ArduPilot DataFlash (onboard) log; use the .tlog")
+        head = fh.read(8)
+    if suffix not in ONBOARD_READERS:  # a misnamed onboard log: read it for what it is
+        if head[:2] == b"\xa3\x95":
+            suffix = ".bin"
+        elif head[:7] == ULOG_MAGIC:
+            suffix = ".ulg"
+    if suffix in ONBOARD_READERS:
+        import importlib
+
+        mod, _, fn = ONBOARD_READERS[suffix].partition(":")
+        reader = getattr(importlib.import_module(mod), fn)
+        rec: Recording = reader(p, setpoints=setpoints)
+        return rec
     return read_tlog(p, target_system=target_system, telemetry=telemetry, setpoints=setpoints)
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import math
 import os
 import select
 import socket
@@ -71,6 +72,29 @@ class ModeChangedError(BridgeError):
     """The vehicle left the flight mode (pilot/GCS or a failsafe): the bridge stopped commanding."""
 
     exit_code = 3
+
+
+class HeartbeatConflictError(BridgeError):
+    """Heartbeats from the vehicle's system/component contradict each other (mode or armed
+    state flip back and forth): two sources claim to be the vehicle. Without signing the bridge
+    cannot tell which is real: it answers with the safe action (hold, then the exit action)."""
+
+    exit_code = 8
+
+
+#: heartbeats that return to a (mode, armed) state left less than this long ago (vehicle s)
+#: are a conflict: one vehicle changes mode, two sources under one id alternate
+CONFLICT_WINDOW_S = 3.0
+#: plausibility bounds of telemetry (local frame): beyond them a message is rejected, counted
+#: (LinkStats.rx_implausible, Link.implausible) and named in the flight's messages
+MAX_POSITION_M = 1.0e5
+MAX_SPEED_M_S = 200.0
+MAX_ANGLE_RAD = 7.0
+MAX_RATE_RAD_S = 50.0
+#: a telemetry time more than this far from the vehicle clock's prediction (vehicle s, at least;
+#: see Link._time_plausible) is rejected unless this many consecutive messages confirm it
+MAX_CLOCK_JUMP_S = 5.0
+CLOCK_JUMP_CONFIRM = 25
 
 
 def mavutil_v2() -> Any:
@@ -121,23 +145,43 @@ class _Quiet:
 
 
 class Tlog:
-    """Writer of a ``.tlog``: ``>Q`` microseconds since the Unix epoch + the raw frame."""
+    """Writer of a ``.tlog``: ``>Q`` microseconds since the Unix epoch + the raw frame.
 
-    def __init__(self, path: str | Path) -> None:
+    Flushed to the operating system at least every ``flush_every_s`` (wall s, default 1) and
+    always in whole records, so a crash or a kill loses at most the last second and never
+    leaves half a frame behind.
+    """
+
+    def __init__(self, path: str | Path, flush_every_s: float = 1.0) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = self.path.open("wb")
+        self._fh = self.path.open("wb", buffering=0)  # our own buffer: whole records only
+        self._buf = bytearray()
         self.frames = 0
+        self.flush_every_s = flush_every_s
+        self._last_flush = time.monotonic()
 
     def write(self, buf: bytes | bytearray) -> None:
         if self._fh.closed:
             return
         usec = int(time.time() * 1e6) & ~3
-        self._fh.write(struct.pack(">Q", usec) + bytes(buf))
+        self._buf += struct.pack(">Q", usec) + bytes(buf)
         self.frames += 1
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_every_s or len(self._buf) >= 1 << 16:
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand the buffered records to the operating system."""
+        self._last_flush = time.monotonic()
+        if self._buf and not self._fh.closed:
+            data, self._buf = bytes(self._buf), bytearray()
+            self._fh.write(data)
 
     def close(self) -> None:
         if not self._fh.closed:
+            with contextlib.suppress(OSError):
+                self.flush()
             self._fh.close()
 
 
@@ -221,6 +265,9 @@ class LinkStats:
     rx_other_system: int = 0
     rx_before_lock: int = 0
     rx_unsigned_rejected: int = 0
+    rx_implausible: int = 0  # telemetry rejected as implausible (Link.implausible says why)
+    rx_signed_no_key: int = 0  # signed frames received while the bridge has no signing key
+    heartbeat_conflicts: int = 0  # heartbeats returning to a state left < CONFLICT_WINDOW_S ago
     tx: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -251,6 +298,19 @@ class VehicleState:
         return self.heartbeat is not None and bool(
             self.heartbeat.msg.base_mode & dl.MAV_MODE_FLAG_SAFETY_ARMED
         )
+
+
+def _hb_state_text(state: tuple[int, bool]) -> str:
+    return f"custom mode {state[0]} {'armed' if state[1] else 'disarmed'}"
+
+
+def _is_signed_frame(msg: Any) -> bool:
+    """A MAVLink 2 frame with the signed flag (incompat_flags bit 0)."""
+    try:
+        buf = msg.get_msgbuf()
+        return len(buf) > 2 and buf[0] == 0xFD and bool(buf[2] & 0x01)
+    except Exception:
+        return False
 
 
 def incoming_frames(conn: Any, on_bad: Callable[[], None]) -> Iterable[Any]:
@@ -366,6 +426,14 @@ class Link:
         self._last_hb = -1e9
         self.idle_hook: Callable[[], None] | None = None
         self.listeners: list[Callable[[Any], None]] = []
+        #: why telemetry was rejected as implausible: reason -> count
+        self.implausible: dict[str, int] = {}
+        #: the first heartbeat conflict seen (text), or None (see HeartbeatConflictError)
+        self.conflict: str | None = None
+        #: the (custom_mode, armed) states the conflicting heartbeats alternate between
+        self.conflict_states: tuple[tuple[int, bool], ...] = ()
+        self._hb_states: deque[tuple[float, tuple[int, bool]]] = deque()
+        self._clock_jumps = 0
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise BridgeError("signing key must be 32 bytes")
@@ -446,6 +514,8 @@ class Link:
         if self.signing and not getattr(msg, "_signed", False):
             self.stats.rx_unsigned_rejected += 1  # belt and braces: pymavlink already rejects
             return False
+        if not self.signing and _is_signed_frame(msg):
+            self.stats.rx_signed_no_key += 1  # accepted, but the vehicle will ignore us
         src, comp = msg.get_srcSystem(), msg.get_srcComponent()
         if self.target_system is None:
             if mtype == "HEARTBEAT" and dl.is_vehicle_heartbeat(msg.type, msg.autopilot):
@@ -465,11 +535,117 @@ class Link:
                 return False
         return True
 
+    def implausible_text(self) -> str:
+        """'N telemetry message(s) rejected as implausible (reason x n, ...)' or ''."""
+        if not self.stats.rx_implausible:
+            return ""
+        top = sorted(self.implausible.items(), key=lambda kv: -kv[1])[:3]
+        return (
+            f"{self.stats.rx_implausible} telemetry message(s) rejected as implausible ("
+            + "; ".join(f"{why} x{n}" for why, n in top)
+            + "): a second source (spoofing, or a bridge/GCS misconfigured with the vehicle's "
+            "system id) or a broken estimator; MAVLink 2 signing (--signing-key) keeps spoofers "
+            "out"
+        )
+
+    def _reject(self, why: str) -> bool:
+        self.stats.rx_implausible += 1
+        self.implausible[why] = self.implausible.get(why, 0) + 1
+        return False
+
+    def _time_plausible(self, mtype: str, vehicle_s: float, now: float) -> bool:
+        """A telemetry time close enough to the vehicle clock's prediction (or confirmed by
+        :data:`CLOCK_JUMP_CONFIRM` consecutive messages: a real jump, e.g. a reboot)."""
+        vc = self.vclock
+        if not vc.known or vc.span_s() < vc.min_span_s:
+            return True
+        off = vehicle_s - vc.now(now)
+        tol = max(MAX_CLOCK_JUMP_S, 2.0 * vc.rate * max(0.0, now - vc.last_wall_s))
+        if abs(off) <= tol:
+            self._clock_jumps = 0
+            return True
+        self._clock_jumps += 1
+        if self._clock_jumps >= CLOCK_JUMP_CONFIRM:
+            self._clock_jumps = 0
+            return True
+        return self._reject(f"{mtype} time {vehicle_s:.1f} s is {off:+.1f} s off the vehicle clock")
+
+    def _plausible(self, msg: Any, mtype: str, now: float) -> bool:
+        """Telemetry within physical bounds and on the vehicle's clock (else counted)."""
+
+        def bad(values: Iterable[float], limit: float) -> float | None:
+            for v in values:
+                f = float(v)
+                if not math.isfinite(f) or abs(f) > limit:
+                    return f
+            return None
+
+        if mtype == "LOCAL_POSITION_NED":
+            v = bad((msg.x, msg.y, msg.z), MAX_POSITION_M)
+            if v is not None:
+                return self._reject(f"LOCAL_POSITION_NED position {v:g} m")
+            v = bad((msg.vx, msg.vy, msg.vz), MAX_SPEED_M_S)
+            if v is not None:
+                return self._reject(f"LOCAL_POSITION_NED velocity {v:g} m/s")
+            return self._time_plausible(mtype, msg.time_boot_ms * 1e-3, now)
+        if mtype == "ATTITUDE":
+            v = bad((msg.roll, msg.pitch, msg.yaw), MAX_ANGLE_RAD)
+            if v is not None:
+                return self._reject(f"ATTITUDE angle {v:g} rad")
+            v = bad((msg.rollspeed, msg.pitchspeed, msg.yawspeed), MAX_RATE_RAD_S)
+            if v is not None:
+                return self._reject(f"ATTITUDE rate {v:g} rad/s")
+            return self._time_plausible(mtype, msg.time_boot_ms * 1e-3, now)
+        if mtype == "ODOMETRY":
+            v = bad((msg.x, msg.y, msg.z), MAX_POSITION_M)
+            if v is not None:
+                return self._reject(f"ODOMETRY position {v:g} m")
+            v = bad((msg.vx, msg.vy, msg.vz), MAX_SPEED_M_S)
+            if v is not None:
+                return self._reject(f"ODOMETRY velocity {v:g} m/s")
+            v = bad(tuple(msg.q) + (msg.yawspeed,), MAX_RATE_RAD_S)
+            if v is not None:
+                return self._reject(f"ODOMETRY attitude/rate {v:g}")
+            return self._time_plausible(mtype, msg.time_usec * 1e-6, now)
+        return True
+
+    def forget_heartbeat_states(self) -> None:
+        """Start the conflict watch afresh (e.g. once arming and the flight mode, which the
+        bridge itself changed, are done: only changes from then on count)."""
+        self._hb_states.clear()
+
+    def _note_heartbeat(self, msg: Any, now: float) -> None:
+        """Watch for two sources under the vehicle's id: a (mode, armed) state that comes back
+        less than CONFLICT_WINDOW_S (vehicle s) after it was left."""
+        state = (int(msg.custom_mode), bool(msg.base_mode & dl.MAV_MODE_FLAG_SAFETY_ARMED))
+        t = now  # wall clock (one time base for the whole history); the window in vehicle s
+        window_wall_s = CONFLICT_WINDOW_S / (self.vclock.rate if self.vclock.known else 1.0)
+        hist = self._hb_states
+        while hist and hist[0][0] < t - window_wall_s:
+            hist.popleft()
+        if hist and hist[-1][1] != state and any(s == state for _, s in hist):
+            self.stats.heartbeat_conflicts += 1
+            if self.conflict is None:
+                others = sorted({s for _, s in hist if s != state})
+                self.conflict_states = (state, *others)
+                self.conflict = (
+                    f"heartbeats of system {msg.get_srcSystem()} component "
+                    f"{msg.get_srcComponent()} alternate between {_hb_state_text(state)} and "
+                    + " / ".join(_hb_state_text(s) for s in others)
+                    + f" within {CONFLICT_WINDOW_S:g} s"
+                )
+        hist.append((t, state))
+
     def _update(self, msg: Any, now: float) -> None:
         st = self.state
         mtype = msg.get_type()
+        if mtype in ("LOCAL_POSITION_NED", "ATTITUDE", "ODOMETRY") and not self._plausible(
+            msg, mtype, now
+        ):
+            return
         if mtype == "HEARTBEAT":
             if dl.is_vehicle_heartbeat(msg.type, msg.autopilot):
+                self._note_heartbeat(msg, now)
                 st.heartbeat = Stamped(msg, now)
                 st.heartbeats += 1
         elif mtype == "LOCAL_POSITION_NED":
@@ -614,7 +790,17 @@ class Link:
                 return int(self.state.acks[cmd.command].msg.result)
         raise BridgeError(
             f"no COMMAND_ACK for {what or cmd} after {retries + 1} attempts "
-            f"({timeout_s:.1f} s each)"
+            f"({timeout_s:.1f} s each)" + self.signing_hint()
+        )
+
+    def signing_hint(self) -> str:
+        """'; signed frames are arriving and the bridge has no key ...' when that is the case."""
+        if self.signing or not self.stats.rx_signed_no_key:
+            return ""
+        return (
+            f"; signed MAVLink 2 frames are arriving ({self.stats.rx_signed_no_key}) and the "
+            "bridge has no signing key: the vehicle ignores unsigned commands; give its key "
+            "with --signing-key FILE"
         )
 
     def request_message_interval(

@@ -13,7 +13,8 @@ clock estimate, see :class:`bridge.mavlink_io.VehicleClock`):
 5. the control loop at the scenario's sample period (0.1 s), on a drift-free schedule
    ``t_k = T0 + k dt`` of the vehicle's ``time_boot_ms``: feedback right after the telemetry
    of ``t_k`` arrives, the setpoint sent at once, the preparation for ``t_{k+1}`` after it;
-6. the end (duration reached, Ctrl-C, or :meth:`Flight.request_stop`): hold (zero velocity)
+6. the end (duration reached, Ctrl-C / SIGTERM / SIGHUP (:mod:`bridge.signals`, exit code
+   128 + the signal number), or :meth:`Flight.request_stop`): hold (zero velocity)
    for ``hold_s``, then LAND or LOITER/Hold; after LAND, wait (``land_timeout_s``) for
    touchdown and disarm and report them (``FlightResult.landing``).
 
@@ -25,6 +26,10 @@ failsafe) -> stop commanding at once and exit with :class:`ModeChangedError` (co
 no telemetry for ``link_lost_s`` (or a TCP link closed by the vehicle and not back by then) ->
 one short attempt at the exit action, no hold, exit 4 (:class:`LinkLostError`). Telemetry that
 is not flowing yet at the start is waited for within ``ready_timeout_s``, saying what is missing.
+Heartbeats of the vehicle's id that contradict each other (two sources, e.g. an unsigned
+spoofer) -> hold, then the exit action, :class:`HeartbeatConflictError` (code 8); implausible
+telemetry is dropped by the link, counted and named in the messages; samples skipped because
+the loop ran late are warned about (rate-limited) and summed up at the end.
 
 Geofence (:mod:`bridge.fence`, on unless ``no_fence``): before connecting, the whole reference
 path (over the flight plus the horizon) must lie inside the fence, else
@@ -33,7 +38,8 @@ and then the controller's predicted trajectory are checked, and leaving the fenc
 zero-velocity setpoint at once, :class:`FenceBreachError` (code 7), the hold and the exit action.
 
 The flight is logged like a simulation (``sim.log.SimLog``, states in the scenario frame,
-see :class:`bridge.frames.Anchor`), so ``compute_metrics`` / plots / compare work on it.
+see :class:`bridge.frames.Anchor`), so ``compute_metrics`` / plots / compare work on it; the
+log is streamed to disk as the flight goes (:mod:`bridge.flightlog`).
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ import math
 import sys
 import threading
 import time
+from array import array
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
@@ -67,17 +74,21 @@ from ._simapi import (
     load_scenario,
     make_controller,
 )
+from .flightlog import StreamingRecorder
 from .mavlink_io import (
+    CONFLICT_WINDOW_S,
     LANDED_STATE_NAMES,
     MAV_LANDED_STATE_ON_GROUND,
     MSG_ID_EXTENDED_SYS_STATE,
     BridgeError,
+    HeartbeatConflictError,
     Link,
     LinkLostError,
     ModeChangedError,
     VehicleRefusedError,
     load_signing_key,
 )
+from .signals import ENDING_SIGNALS, SignalGuard, ending_signals, exit_code_for, signal_name
 
 Array = NDArray[np.float64]
 EXIT_OK = 0
@@ -131,6 +142,9 @@ class FlyOptions:
     takeoff_timeout_s: float = 40.0
     command_timeout_s: float = 1.0
     mode_confirm_s: float = 3.0
+    #: after a heartbeat says the vehicle left the flight mode: listen this long (vehicle s)
+    #: for heartbeats that contradict it (two sources under one id) before giving up control
+    mode_change_confirm_s: float = 2.5
     signing_key: str | None = None
     source_system: int = 1
     source_component: int = dl.MAV_COMP_ID_ONBOARD_COMPUTER
@@ -218,37 +232,42 @@ class Flight:
         self.landing: dict[str, Any] = {}  # the exit action's outcome (see _finish)
         self._last_sp_wall = -1e9
         self._warned: dict[str, float] = {}
-        # per-sample bridge diagnostics
-        self.samples: dict[str, list[Any]] = {
-            k: []
-            for k in (
-                "t",
-                "vehicle_t",
-                "kind",
-                "telemetry_age_s",
-                "latency_s",
-                "send_wall_s",
-                "clock_rate",
-            )
+        self._console_gone = False
+        self._missed = 0  # control samples skipped because the loop ran late
+        self._guard = SignalGuard()
+        # per-sample bridge diagnostics: packed float64 arrays (8 bytes a value, not a Python
+        # float object each: a long flight's memory stays small); "kind" holds interned strings
+        self.samples: dict[str, Any] = {
+            k: array("d")
+            for k in ("t", "vehicle_t", "telemetry_age_s", "latency_s", "send_wall_s", "clock_rate")
         }
+        self.samples["kind"] = []
 
     # -- helpers --------------------------------------------------------------------------------
+    def _write(self, text: str) -> None:
+        """Write to the console; a console that is gone (SIGHUP: the terminal or ssh session
+        died, EIO/EPIPE) must not stop the hold and the landing: output is then dropped."""
+        if self._console_gone:
+            return
+        try:
+            self.out.write(text)
+            self.out.flush()
+        except (OSError, ValueError):
+            self._console_gone = True
+
     def say(self, text: str) -> None:
         if not self.opts.quiet:
-            self.out.write(f"[fly {time.monotonic() - self._t_created:6.2f}s] {text}\n")
-            self.out.flush()
+            self._write(f"[fly {time.monotonic() - self._t_created:6.2f}s] {text}\n")
 
     def notice(self, text: str) -> None:
         """A message that is printed even with --quiet (recoveries after a warning)."""
-        self.out.write(f"[fly] {text}\n")
-        self.out.flush()
+        self._write(f"[fly] {text}\n")
 
     def warn(self, key: str, text: str, every_s: float = 2.0) -> None:
         now = time.monotonic()
         if now - self._warned.get(key, -1e9) >= every_s:
             self._warned[key] = now
-            self.out.write(f"[fly] WARNING: {text}\n")
-            self.out.flush()
+            self._write(f"[fly] WARNING: {text}\n")
 
     def request_stop(self) -> None:
         """Ask the loop to end as if Ctrl-C was pressed (hold, then the exit action)."""
@@ -472,6 +491,15 @@ class Flight:
         link, d, o = self.link, self.dialect, self.opts
         assert link is not None
         st = link.state
+        if link.stats.rx_signed_no_key and not link.signing:
+            what = "ODOMETRY" if o.telemetry == "odometry" else "LOCAL_POSITION_NED and ATTITUDE"
+            return (
+                what,
+                f"signed MAVLink 2 frames are arriving ({link.stats.rx_signed_no_key} so far) and "
+                "the bridge has no signing key: the vehicle signs and ignores the bridge's "
+                "unsigned requests; give the vehicle's key with --signing-key FILE",
+                False,
+            )
         if o.telemetry == "odometry":
             return "ODOMETRY", "the vehicle does not stream it (check MAV_x_MODE / ODOMETRY)", False
         missing = [
@@ -699,16 +727,59 @@ class Flight:
                 + (f" ({self.link.down})" if self.link.down else "")  # type: ignore[union-attr]
                 + "; trying "
                 + self.opts.on_exit
+                + self._rejected_note()
             )
+        if self.link.conflict is not None:  # type: ignore[union-attr]
+            raise self._conflict_error(phase)
         if not self._in_flight_mode() or not st.armed:
+            now = d.mode_name(st.custom_mode) + ("" if st.armed else ", disarmed")
+            self._confirm_mode_change(phase)
             self._commanding = False
             self.link.idle_hook = None  # type: ignore[union-attr]
-            now = d.mode_name(st.custom_mode) + ("" if st.armed else ", disarmed")
             raise ModeChangedError(
                 f"the vehicle left {d.mode_name(d.flight_mode)} during {phase} (now {now}): "
                 "someone else (pilot, GCS or a failsafe) has control; the bridge "
                 "stopped commanding"
             )
+
+    def _rejected_note(self) -> str:
+        """'; N telemetry message(s) rejected as implausible (...)' or ''."""
+        text = self.link.implausible_text() if self.link is not None else ""
+        return f"; {text}" if text else ""
+
+    def _confirm_mode_change(self, phase: str) -> None:
+        """The heartbeat says the vehicle left the flight mode or disarmed: before giving up
+        control, listen for up to ``mode_change_confirm_s`` (vehicle s) whether the vehicle's
+        heartbeats agree. Meanwhile only zero-velocity setpoints are sent (an autopilot outside
+        GUIDED/OFFBOARD ignores them; a vehicle still in it holds). A heartbeat returning to the
+        flight mode is a conflict (two sources under one id): :class:`HeartbeatConflictError`.
+        Returns when the change is confirmed."""
+        link = self.link
+        assert link is not None
+        t_end = self.vclock.now() + self.opts.mode_change_confirm_s
+        deadline = time.monotonic() + self._wall(self.opts.mode_change_confirm_s)
+        while self.vclock.now() < t_end and time.monotonic() < deadline:
+            if link.conflict is not None:
+                raise self._conflict_error(phase)
+            if time.monotonic() - self._last_sp_wall >= self._period(0.1) * 0.999:
+                self._send_hold()
+            link.poll(min(0.01, self._period(0.01)))
+        if link.conflict is not None:
+            raise self._conflict_error(phase)
+
+    def _conflict_error(self, phase: str) -> HeartbeatConflictError:
+        link, d = self.link, self.dialect
+        assert link is not None and d is not None
+        states = " and ".join(
+            f"{d.mode_name(m)} {'armed' if a else 'disarmed'}" for m, a in link.conflict_states
+        )
+        return HeartbeatConflictError(
+            f"two sources claim to be system {link.target_system} (component "
+            f"{link.target_component}): its heartbeats alternate between {states} within "
+            f"{CONFLICT_WINDOW_S:g} s during {phase}; unsigned MAVLink cannot tell which is the "
+            f"vehicle: holding zero velocity, then {self.opts.on_exit}; signing recommended "
+            "(--signing-key, and the same key on the autopilot)"
+        )
 
     # -- control loop ---------------------------------------------------------------------------
     def _controller_step(
@@ -777,8 +848,7 @@ class Flight:
             "origin": o.origin,
             "anchor": {"offset_m": list(self.anchor.offset_m), "yaw_rad": self.anchor.yaw_rad},
         }
-        rec = LogRecorder(meta)
-        self._rec_partial = rec
+        rec = self._new_recorder(meta)
         link.idle_hook = None  # the loop sends every setpoint itself (no keep-alive in between)
         ox, oy, oz = self.anchor.offset_m
         self.say(
@@ -824,10 +894,12 @@ class Flight:
                         + (f" ({link.down})" if link.down else "")
                         + "; trying "
                         + o.on_exit
+                        + self._rejected_note()
                     )
                 self.warn(
                     "stale",
-                    f"telemetry is {age:.2f} s old (> {o.stale_s:g} s): holding zero velocity",
+                    f"telemetry is {age:.2f} s old (> {o.stale_s:g} s): holding zero velocity"
+                    + self._rejected_note(),
                 )
                 if time.monotonic() - self._last_stream_request > self._period(1.0):
                     self._request_streams_quick()
@@ -850,6 +922,7 @@ class Flight:
             x_local, t_meas, wall_in = sample
             kk = math.floor((t_meas - T0 + tol) / dt)
             if kk > k:  # late: jump to the newest grid sample (counted as missed)
+                self._note_missed(kk - k, t_ctrl)
                 k = kk
                 t_ctrl = k * dt
                 prepared = False
@@ -879,6 +952,31 @@ class Flight:
                 ctrl.prepare(k * dt)  # preparation between samples
                 prepared = True
         return rec, "duration reached"
+
+    def _host_note(self) -> str:
+        """Why samples are missed: the host is too slow (for a vehicle clock faster than real
+        time: for that speed-up)."""
+        rate = self.vclock.rate if self.link is not None and self.vclock.known else 1.0
+        if rate > 1.5:
+            return (
+                f"the host cannot keep up with the vehicle clock at x{rate:.3g} real time "
+                f"(a {self.sc.dt_s:g} s sample is {1e3 * self.sc.dt_s / rate:.0f} ms of wall "
+                "time): lower the simulator's speed-up or the load on this machine"
+            )
+        return (
+            "the host cannot keep up with the control period (CPU load, or a controller too "
+            "slow for it): the tracking suffers"
+        )
+
+    def _note_missed(self, n: int, t_ctrl: float) -> None:
+        """Samples skipped because the loop ran late: counted, warned about (rate-limited)."""
+        self._missed += int(n)
+        self.warn(
+            "missed",
+            f"missed {self._missed} control sample(s) so far (the latest {n} at t = "
+            f"{t_ctrl:.1f} s): {self._host_note()}",
+            every_s=5.0,
+        )
 
     def _acting_yaw(self, res: Any, x_s: Array, x_local: Array) -> float:
         """Local yaw (rad) to rotate the body command into LOCAL_NED with: the yaw the model
@@ -1117,7 +1215,7 @@ class Flight:
                 if time.monotonic() - self._last_sp_wall >= self._period(0.1) * 0.999:
                     self._send_hold()
                 link.poll(min(0.01, self._period(0.01)))
-                if not self._in_flight_mode():
+                if not self._in_flight_mode() and link.conflict is None:
                     self.say("vehicle left the flight mode during the hold")
                     return
             mode = d.exit_mode(o.on_exit)
@@ -1218,7 +1316,12 @@ class Flight:
                 break
             mode = link.state.custom_mode
             entered = entered or (mode is not None and d.same_mode(mode, land_mode))
-            if entered and mode is not None and not d.same_mode(mode, land_mode):
+            if (
+                entered
+                and mode is not None
+                and not d.same_mode(mode, land_mode)
+                and link.conflict is None  # a second source's heartbeats do not count here
+            ):
                 rep["left_land_mode"] = d.mode_name(mode)
                 self.warn(
                     "land",
@@ -1284,7 +1387,10 @@ class Flight:
             jit.append(abs(per - dt))
         lat = np.asarray(s["latency_s"], dtype=float)[ctl]
         tv = np.asarray(s["vehicle_t"], dtype=float)[ctl]
-        missed = int(sum(max(0, round((tk[i] - tk[i - 1]) / dt) - 1) for i in range(1, tk.size)))
+        t_all = np.asarray(s["t"], dtype=float)  # control and hold samples: gaps are missed
+        missed = int(
+            sum(max(0, round((t_all[i] - t_all[i - 1]) / dt) - 1) for i in range(1, t_all.size))
+        )
         return {
             "samples": len(kinds),
             "control_samples": int(ctl.sum()),
@@ -1297,8 +1403,21 @@ class Flight:
             "clock_rate": float(np.median(rates)) if rates.size else None,
         }
 
+    def _new_recorder(self, meta: dict[str, Any]) -> StreamingRecorder:
+        """The flight's log recorder, streaming to ``--log DIR`` (``<scenario>-flight.csv`` and
+        a ``.journal``) as the flight goes, or to a temporary journal without ``--log``."""
+        base = Path(self.opts.log_dir) / f"{self.sc.name}-flight" if self.opts.log_dir else None
+        rec = StreamingRecorder(
+            meta,
+            journal_path=None if base is None else base.with_suffix(".journal"),
+            csv_path=None if base is None else base.with_suffix(".csv"),
+        )
+        self._rec_partial = rec
+        return rec
+
     def _write_outputs(self, result: FlightResult) -> None:
         o = self.opts
+        rec = getattr(self, "_rec_partial", None)
         if result.log is not None and o.log_dir:
             d = Path(o.log_dir)
             d.mkdir(parents=True, exist_ok=True)
@@ -1308,6 +1427,8 @@ class Flight:
             arrays: dict[str, Any] = {k: np.asarray(v) for k, v in self.samples.items()}
             np.savez_compressed(d / f"{self.sc.name}-flight-bridge.npz", **arrays)
             result.files["bridge_npz"] = str(d / f"{self.sc.name}-flight-bridge.npz")
+        if isinstance(rec, StreamingRecorder):
+            rec.discard_journal()  # the log is complete in memory (result.log) and on disk
         if self.link is not None and self.link.tlog is not None:
             result.files["tlog"] = str(self.link.tlog.path)
         if o.json_path:
@@ -1346,7 +1467,26 @@ class Flight:
 
     # -- entry point ----------------------------------------------------------------------------
     def run(self) -> FlightResult:
-        """Fly; never raises for expected failures: they become the exit code and message."""
+        """Fly; never raises for expected failures: they become the exit code and message.
+
+        SIGINT (Ctrl-C), SIGTERM and SIGHUP (in the main thread) end the flight the same way:
+        zero-velocity hold, the exit action, the logs written; exit code 128 + the signal
+        number (130, 143, 129; see :mod:`bridge.signals`). Signals arriving while the flight
+        is already ending are noted and ignored (the end is bounded by ``hold_s`` and
+        ``land_timeout_s``).
+        """
+        with ending_signals(self._signal_while_ending) as guard:
+            self._guard = guard
+            return self._run_guarded(guard)
+
+    def _signal_while_ending(self, signum: int) -> None:
+        self.notice(
+            f"{signal_name(signum)} received while ending: finishing the hold and the exit "
+            f"action first (bounded by --hold {self.opts.hold_s:g} s and --land-timeout "
+            f"{self.opts.land_timeout_s:g} s)"
+        )
+
+    def _run_guarded(self, guard: SignalGuard) -> FlightResult:
         rec: LogRecorder | None = None
         code, message = EXIT_OK, "flight complete"
         try:
@@ -1358,18 +1498,32 @@ class Flight:
                 self._wait_telemetry()
                 self._wait_ready()
                 self._prepare_vehicle()
+                assert self.link is not None
+                # the bridge's own mode and arming changes are over: the conflict watch
+                # (contradicting heartbeats) counts only what happens from now on
+                self.link.forget_heartbeat_states()
                 rec, reason = self._control_loop()
                 message = f"flight complete ({reason})"
+                guard.ending = True
                 self._finish()
-            except KeyboardInterrupt:
-                code, message = EXIT_INTERRUPTED, "interrupted: held, then " + self.opts.on_exit
+            except KeyboardInterrupt as exc:
+                guard.ending = True
+                code = int(getattr(exc, "exit_code", EXIT_INTERRUPTED))
+                name = getattr(exc, "name", "SIGINT")
+                message = (
+                    f"interrupted ({name}{', Ctrl-C' if name == 'SIGINT' else ''}): "
+                    f"held, then {self.opts.on_exit}"
+                )
                 self._finish()
             except ModeChangedError as exc:
+                guard.ending = True
                 code, message = exc.exit_code, str(exc)
             except BridgeError as exc:
+                guard.ending = True
                 code, message = exc.exit_code, str(exc)
                 self._finish(link_lost=isinstance(exc, LinkLostError))
         finally:
+            guard.ending = True
             if rec is None:
                 rec = getattr(self, "_rec_partial", None)
             log = rec.finish() if rec is not None and len(rec) else None
@@ -1379,19 +1533,32 @@ class Flight:
             if log is not None:
                 result.metrics = compute_metrics(log)
             result.loop = self._loop_stats()
+            missed = int(result.loop.get("missed_samples") or 0)
+            if missed:
+                total = missed + int(result.loop.get("samples") or 0)
+                result.loop["missed_note"] = self._host_note()
+                self._write(
+                    f"[fly] WARNING: missed {missed} of {total} control samples "
+                    f"({100.0 * missed / max(1, total):.0f} %): {self._host_note()}\n"
+                )
             result.fence = self.fence_report
             result.landing = self.landing
             if self.link is not None:
-                result.link = self.link.stats.as_dict()
+                link_doc: dict[str, Any] = dict(self.link.stats.as_dict())
+                link_doc["implausible"] = dict(self.link.implausible)
+                if self.link.conflict is not None:
+                    link_doc["conflict"] = self.link.conflict
+                result.link = link_doc
+                if self.link.stats.rx_implausible:
+                    self.notice(self.link.implausible_text())
             self._write_outputs(result)
             if self.link is not None:
                 self.link.close()
         if code == EXIT_OK:
             self.say(message)
         else:
-            self.out.write(
-                f"[fly] ERROR: {message}\n" if code != EXIT_INTERRUPTED else f"[fly] {message}\n"
-            )
+            interrupted = code in {exit_code_for(s) for s in ENDING_SIGNALS}
+            self._write(f"[fly] {message}\n" if interrupted else f"[fly] ERROR: {message}\n")
         return result
 
 

@@ -5,13 +5,16 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .errors import ConfigError
 from .obstacle import Obstacle, ObstacleCost, ObstacleForm, obstacles_from_list
+
+if TYPE_CHECKING:
+    from .vehicle import Vehicle
 
 InfeasiblePolicy = Literal["soften", "fallback", "drop"]
 InputCostAbout = Literal["zero", "reference"]
@@ -162,21 +165,33 @@ WEIGHT_PROFILES: dict[str, dict[str, Any]] = {
         "stability_row": "measured",
         # offset-free tracking (rti_nmpc.disturbance): a real vehicle flies in wind and drifts.
         # The kinematic estimate: the "model" one follows a dead-time error (circle-arducopter,
-        # plant 0.15 s, model 0.3 s: saturation 0.33 at 1 rad/s). 3 rad/s follows PX4 SIH's
-        # drift (circle tail 0.19 m off, 0.09-0.12 m at 1 rad/s, 0.05-0.07 m at 3; a 0.5 s
-        # baseline: 0.07-0.09 m). Its price is noise: offline, lemniscate-arducopter's white
-        # 5 mm / 1 cm/s raise mean |du| by 42 % (on PX4 SIH: -7 %; ArduCopter SITL: +0.004-0.007)
+        # plant 0.15 s, model 0.3 s: saturation 0.33 at 1 rad/s). 3 rad/s, no lead: on
+        # ArduCopter SITL (no wind, a consistent estimate) anything faster only passes noise
+        # (circle tail 0.006-0.007 m at 3 rad/s, 0.009-0.027 m at 5 rad/s with a 0.3 s lead).
+        # A vehicle whose position estimate wanders says so in its file (px4-sih: 5 rad/s and
+        # a 0.3 s lead; circle tail 0.05-0.08 m -> 0.041-0.048 m), see weight_profile. The
+        # price of the estimate is noise: offline, lemniscate-arducopter's white 5 mm / 1 cm/s
+        # raise mean |du| from 0.053 (off) to 0.075 here, 0.165 with px4-sih's settings.
         "disturbance": "velocity",
         "disturbance_bandwidth_rad_s": 3.0,
+        "disturbance_lead_s": 0.0,
+        "disturbance_rate_bandwidth_rad_s": 4.0,
     },
 }
 
 
-def weight_profile(name: str) -> dict[str, Any]:
-    """The settings of profile ``name`` (see :data:`WEIGHT_PROFILES`): ``NmpcConfig`` fields."""
+def weight_profile(name: str, vehicle: Vehicle | None = None) -> dict[str, Any]:
+    """The settings of profile ``name`` (see :data:`WEIGHT_PROFILES`): ``NmpcConfig`` fields.
+
+    For ``"autopilot"``, the disturbance settings a vehicle file gives
+    (``Vehicle.disturbance_settings`` of the controller's ``vehicle``, e.g. ``px4-sih``: its
+    position estimate wanders) replace the profile's own."""
     if name not in WEIGHT_PROFILES:
         raise ConfigError("profile", name, f"use one of: {', '.join(WEIGHT_PROFILES)}")
-    return dict(WEIGHT_PROFILES[name])
+    settings = dict(WEIGHT_PROFILES[name])
+    if name == "autopilot" and vehicle is not None:
+        settings.update(vehicle.disturbance_settings)
+    return settings
 
 
 @dataclass(frozen=True)
@@ -235,6 +250,18 @@ class NmpcConfig:
             (0: one sample). Longer averages the measurement noise (its scatter in d falls
             about as the square root of the number of samples) and delays the estimate by half
             the baseline.
+        disturbance_lead_s: lead L of the planning estimate along the estimate's rate, s
+            (``d + L d_dot``, rti_nmpc.disturbance; 0: off). Follows a wandering disturbance
+            sooner; more than the loop tolerates (about the dead time) excites the vehicle.
+        disturbance_rate_bandwidth_rad_s: bandwidth of the filter on that rate, rad/s.
+        measurement_max_position_m: plausibility bound on ``|x|``, ``|y|``, ``|z|`` of a
+            measured state, m (the reference's frame). A measurement outside any bound of
+            this group is rejected as ``Status.INVALID_MEASUREMENT`` before it reaches the
+            prediction, the disturbance estimate or the QP (:mod:`rti_nmpc.measurement`).
+        measurement_max_yaw_rad: bound on ``|psi|`` (an unwrapped yaw; rad).
+        measurement_max_velocity_m_s: bound on the body velocities ``|u|``, ``|v|``, ``|w|``,
+            m/s.
+        measurement_max_yaw_rate_rad_s: bound on ``|r|``, rad/s.
         kernels: hot-path implementation: ``"numba"`` (compiled, needs the ``fast`` extra),
             ``"numpy"`` (vectorized numpy), ``"auto"`` (numba when installed). Same numbers.
         osqp: solver settings.
@@ -265,6 +292,12 @@ class NmpcConfig:
     disturbance_bandwidth_rad_s: float = 2.0
     disturbance_max_m_s: float = 1.0
     disturbance_window_s: float = 0.0
+    disturbance_lead_s: float = 0.0
+    disturbance_rate_bandwidth_rad_s: float = 4.0
+    measurement_max_position_m: float = 1e4
+    measurement_max_yaw_rad: float = 1e6
+    measurement_max_velocity_m_s: float = 100.0
+    measurement_max_yaw_rate_rad_s: float = 100.0
     kernels: Kernels = "auto"
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
@@ -334,6 +367,32 @@ class NmpcConfig:
         if w > 5.0:
             raise ConfigError("disturbance_window_s", w, "a baseline over 5 s is not supported")
         object.__setattr__(self, "disturbance_window_s", w)
+        lead = _positive("disturbance_lead_s", self.disturbance_lead_s, allow_zero=True)
+        if lead > 2.0:
+            raise ConfigError("disturbance_lead_s", lead, "a lead over 2 s is not supported")
+        object.__setattr__(self, "disturbance_lead_s", lead)
+        name = "disturbance_rate_bandwidth_rad_s"
+        rate_bw = _positive(name, self.disturbance_rate_bandwidth_rad_s)
+        if rate_bw > 0.5 * math.pi / self.dt_s:
+            raise ConfigError(
+                name,
+                rate_bw,
+                f"must be at most a quarter of the sampling rate, pi / (2 dt_s) = "
+                f"{0.5 * math.pi / self.dt_s:.3g} rad/s",
+            )
+        object.__setattr__(self, name, rate_bw)
+        for name in (
+            "measurement_max_position_m",
+            "measurement_max_yaw_rad",
+            "measurement_max_velocity_m_s",
+            "measurement_max_yaw_rate_rad_s",
+        ):
+            v = _positive(name, getattr(self, name))
+            if v > 1e12:
+                raise ConfigError(
+                    name, v, "a bound over 1e12 is not a plausibility check; give at most 1e12"
+                )
+            object.__setattr__(self, name, v)
         if self.kernels not in ("auto", "numba", "numpy"):
             raise ConfigError("kernels", self.kernels, "use 'auto', 'numba' or 'numpy'")
         if self.kernels == "numba":
@@ -365,6 +424,14 @@ class NmpcConfig:
     def q_terminal(self) -> NDArray[np.float64]:
         """Terminal weight diagonal (Q unless set)."""
         return np.asarray(self.terminal_q_diag if self.terminal_q_diag is not None else self.q_diag)
+
+    @property
+    def measurement_bounds(self) -> NDArray[np.float64]:
+        """Plausibility bounds (8,) on ``|x_i|`` of a measured ``[x, y, z, psi, u, v, w, r]``."""
+        p, v = self.measurement_max_position_m, self.measurement_max_velocity_m_s
+        return np.array(
+            [p, p, p, self.measurement_max_yaw_rad, v, v, v, self.measurement_max_yaw_rate_rad_s]
+        )
 
     @property
     def uses_obstacles(self) -> bool:

@@ -7,11 +7,24 @@ installed (extra ``fast``), the preparation's linearization, the stability row a
 projection run as compiled loops; otherwise the vectorized numpy / plain-float versions in
 :mod:`rti_nmpc.model` and :mod:`rti_nmpc.lyapunov` are used. Both compute the same numbers
 (tests compare them); ``NmpcConfig.kernels`` selects (``"auto"``: numba if importable).
+
+Compilation happens once per machine: the first controller built compiles every kernel
+(8-15 s) and numba caches the machine code. Before it does, :func:`warm_up` logs
+:data:`COMPILE_MESSAGE` once at INFO on the ``rti_nmpc.kernels`` logger (the core prints
+nothing itself; the ``rti-nmpc`` CLI shows it on stderr). Where the cache lives (numba's own
+order): ``$NUMBA_CACHE_DIR`` if set and writable, else ``__pycache__`` next to this file, else,
+for a read-only install, numba's user cache directory (``$XDG_CACHE_HOME/numba`` or
+``~/.cache/numba``); when none of those is writable, ``<tempdir>/rti-nmpc-numba-<user>``; and
+failing that the kernels are compiled in every process (not cached).
 """
 
 from __future__ import annotations
 
+import getpass
+import logging
 import math
+import os
+import tempfile
 from typing import Any
 
 import numpy as np
@@ -25,10 +38,73 @@ except ImportError:  # pragma: no cover
     HAVE_NUMBA = False
 
 
+log = logging.getLogger(__name__)
+
+#: what :func:`warm_up` logs (INFO, ``rti_nmpc.kernels``) before compiling the kernels
+COMPILE_MESSAGE = "compiling the controller kernels, first run only (about 10 s; cached after)"
+
+#: every compiled kernel of the core (numba dispatchers), for :func:`cache_is_cold`
+KERNELS: list[Any] = []
+
+
+def _fallback_cache_dir() -> str:
+    """``<tempdir>/rti-nmpc-numba-<user>``: the cache when no numba locator is writable."""
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):  # no user name (a container's anonymous uid)
+        user = str(os.getuid()) if hasattr(os, "getuid") else "user"
+    return os.path.join(tempfile.gettempdir(), f"rti-nmpc-numba-{user}")
+
+
 def _jit(fn: Any) -> Any:
-    if HAVE_NUMBA:
-        return numba.njit(cache=True, nogil=True)(fn)
-    return fn
+    if not HAVE_NUMBA:
+        return fn
+    try:
+        kernel = numba.njit(cache=True, nogil=True)(fn)
+    except RuntimeError:  # "cannot cache function ...: no locator available" (read-only)
+        numba.config.CACHE_DIR = _fallback_cache_dir()  # type: ignore[attr-defined]
+        try:
+            kernel = numba.njit(cache=True, nogil=True)(fn)
+        except RuntimeError:  # not even the temp dir is writable: compile in every process
+            kernel = numba.njit(nogil=True)(fn)
+    KERNELS.append(kernel)
+    return kernel
+
+
+def cache_dirs() -> list[str]:
+    """The directories numba caches the core's kernels in (empty without numba or cache)."""
+    out: list[str] = []
+    for k in KERNELS:
+        path = getattr(getattr(k, "_cache", None), "_cache_path", None)
+        if isinstance(path, str) and path not in out:
+            out.append(path)
+    return out
+
+
+def cache_is_cold() -> bool:
+    """True when some kernel has no valid cache entry yet (it will be compiled, not loaded:
+    no index, or one written for another version of the source). Reads numba's cache index;
+    where that cannot be read (not cached, another numba layout), assumes cold."""
+    for k in KERNELS:
+        try:
+            if not k._cache._cache_file._load_index():  # {} when missing or stale
+                return True
+        except Exception:  # numba internals: any failure means "do not know"
+            return True
+    return False
+
+
+def announce_compile() -> None:
+    """Log :data:`COMPILE_MESSAGE` (once per process) if the kernels are about to compile."""
+    global _ANNOUNCED
+    if not HAVE_NUMBA or _ANNOUNCED:
+        return
+    _ANNOUNCED = True
+    if cache_is_cold():
+        log.info(COMPILE_MESSAGE)
+
+
+_ANNOUNCED = False
 
 
 #: decorator for a kernel of another core module: compiled when numba is installed
@@ -223,6 +299,7 @@ def warm_up() -> None:
     global _WARM
     if not HAVE_NUMBA or _WARM:
         return
+    announce_compile()
     n, nz, m = 2, 33, 36
     x = np.zeros((n + 1, 8))
     u = np.zeros((n, 4))

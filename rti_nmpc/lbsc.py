@@ -16,6 +16,7 @@ from . import lyapunov
 from .config import NmpcConfig
 from .deadtime import DeadTime, resolve_delays
 from .disturbance import DisturbanceEstimator
+from .measurement import as_state, time_ok, within_bounds
 from .reference import Reference, ReferenceSamples
 from .result import Fallback, StabilityInfo, Status, StepResult, Timing
 from .vehicle import Vehicle
@@ -46,6 +47,8 @@ class LbscController:
         cfg = self.config
         self._dist_on = cfg.disturbance != "off"
         self.disturbance = DisturbanceEstimator.for_config(self.dead_time, cfg)
+        self._x_bounds = cfg.measurement_bounds  # plausibility (rti_nmpc.measurement)
+        within_bounds(np.zeros(8), self._x_bounds)  # (compile/load now when numba is on)
 
     def _sample(self, t: float) -> tuple[ReferenceSamples, int]:
         """The reference at ``t``: a row of a cached grid when ``t`` is on it (the yaw branch
@@ -70,8 +73,11 @@ class LbscController:
     def note_sent(self, u: Array, t: float, holding: bool = False) -> None:
         """Tell the controller that ``u`` (4,), not its own command, was sent at ``t`` (s);
         ``holding``: the vehicle holds (zero-velocity hold, on the ground): the disturbance
-        estimate is reset."""
-        self.dead_time.record(np.asarray(u, dtype=float), t)
+        estimate is reset. A ``u`` that is not 4 finite numbers or a ``t`` that is not a valid
+        time is not recorded."""
+        ua = np.asarray(u, dtype=float)
+        if ua.shape == (4,) and bool(np.all(np.isfinite(ua))) and time_ok(t):  # else: ignored
+            self.dead_time.record(ua, float(t))
         if holding:
             self.disturbance.reset()
 
@@ -81,38 +87,50 @@ class LbscController:
         With a dead time ``D`` (``config.dead_time``), h is evaluated at the state predicted
         to ``t + D`` with the commands in flight and the reference at ``t + D``. With the
         disturbance estimator on, ``x`` updates the estimate d first and the prediction and h
-        use the model with d (:mod:`rti_nmpc.disturbance`)."""
+        use the model with d (:mod:`rti_nmpc.disturbance`). A rejected measurement
+        (:mod:`rti_nmpc.measurement`) gives ``Status.INVALID_MEASUREMENT`` and ``u0 = 0``."""
         t0 = time.perf_counter()
-        xa = np.asarray(x, dtype=float)
+        xa = as_state(x)
+        if xa is None or not time_ok(t) or not within_bounds(xa, self._x_bounds):
+            # rejected (rti_nmpc.measurement): the hold, recorded as sent; nothing else touched
+            ok_t = time_ok(t)
+            res = self._invalid(float(t) + self.dead_time.shift_s if ok_t else math.nan, t0)
+            if ok_t and self.dead_time.active:
+                self.dead_time.record(res.u0, float(t))
+            return res
+        t = float(t)
         if not self.dead_time.active and not self._dist_on:
             return self._step_at(xa, t, t0)
         if self._dist_on:
             self.disturbance.update(xa, t)
-        valid = xa.shape == (8,) and bool(np.all(np.isfinite(xa)))
         dist = self.disturbance.estimate
-        xp = self.dead_time.predict(xa, t, dist) if valid and self.dead_time.active else xa
+        xp = self.dead_time.predict(xa, t, dist) if self.dead_time.active else xa
         res = self._step_at(xp, t + self.dead_time.shift_s, t0)
         self.dead_time.record(res.u0, t)
         return res
 
+    def _invalid(self, t: float, t0: float) -> StepResult:
+        """The result for a rejected measurement: the hold ``u0 = 0`` (problem time ``t``)."""
+        dt = time.perf_counter() - t0
+        stab = StabilityInfo(False, False, False, False, False, math.nan, math.nan, math.nan)
+        return StepResult(
+            np.zeros(4),
+            Status.INVALID_MEASUREMENT,
+            Fallback.INVALID_MEASUREMENT,
+            None,
+            None,
+            0,
+            0,
+            Timing(0.0, dt, dt),
+            stab,
+            t,
+        )
+
     def _step_at(self, xa: Array, t: float, t0: float) -> StepResult:
         """:meth:`step` at the (predicted) state ``xa`` and the reference time ``t``."""
         cfg = self.config
-        if xa.shape != (8,) or not np.all(np.isfinite(xa)):
-            dt = time.perf_counter() - t0
-            stab = StabilityInfo(False, False, False, False, False, math.nan, math.nan, math.nan)
-            return StepResult(
-                np.zeros(4),
-                Status.INVALID_MEASUREMENT,
-                Fallback.INVALID_MEASUREMENT,
-                None,
-                None,
-                0,
-                0,
-                Timing(0.0, dt, dt),
-                stab,
-                t,
-            )
+        if xa.shape != (8,) or not np.all(np.isfinite(xa)):  # (a prediction gone bad)
+            return self._invalid(t, t0)
         ref, k = self._sample(t)
         erd, erdd = ref.eta_dot[k], ref.eta_ddot[k]
         if self._dist_on:

@@ -19,6 +19,7 @@ from . import kernels, lyapunov
 from .config import NmpcConfig
 from .deadtime import DeadTime, resolve_delays
 from .disturbance import DisturbanceEstimator
+from .measurement import JUMP_TOLERANCE, far_from, time_ok, within_bounds
 from .model import NU, NX, StructuredRk4, rk4, rk4_with_jacobians
 from .qp import INF, QpSolution, ShootingQp
 from .reference import Reference, ReferenceSamples
@@ -56,6 +57,20 @@ class SolveOutcome:
     v: float
     h: list[float]
     vdot_lbsc: float
+
+
+def retry_cold(out: SolveOutcome) -> bool:
+    """Whether a failed warm-started solve is repeated from a cold start in the same step:
+    any failure but OSQP's iteration/time cap (a capped solve is not retried: that would double
+    the step's worst-case time; the next step starts cold)."""
+    if out.fallback is Fallback.NON_FINITE_SOLUTION:
+        return True
+    return out.fallback is Fallback.SOLVER_FAILED and not out.status.capped
+
+
+def out_iterations(out: SolveOutcome) -> int:
+    """ADMM iterations of the solve behind ``out`` (0 when nothing was solved)."""
+    return out.solution.iterations if out.solution is not None else 0
 
 
 class ShootingController:
@@ -188,14 +203,26 @@ class ShootingController:
         if self._jit and self._compensating:
             self.dead_time.warm_up()
             self.disturbance.warm_up()
+        # plausibility bounds of a measurement (rti_nmpc.measurement)
+        self._x_bounds = cfg.measurement_bounds
+        within_bounds(np.zeros(NX), self._x_bounds)  # (compile/load now when numba is on)
+        self._jump_tol = np.array(JUMP_TOLERANCE)
+        far_from(np.zeros(NX), np.zeros(NX), self._jump_tol)
+        #: steps solved from a cold start because the measurement jumped away from the guess
+        #: or a warm-started solve failed (rti_nmpc.measurement)
+        self.cold_restarts = 0
+        self._stale = False  # a measurement was rejected since the last solve
 
     # -- dead time -------------------------------------------------------------------------
     def note_sent(self, u: Array, t: float, holding: bool = False) -> None:
         """Tell the controller that ``u`` (4,), not its own command, was sent at ``t`` (s), e.g.
         a zero-velocity hold: the dead-time prediction then flies the commands really in flight.
         ``holding``: the vehicle is holding (a zero-velocity hold, on the ground): the
-        disturbance estimate is reset (the prediction error is not the model's there)."""
-        self.dead_time.record(np.asarray(u, dtype=float), t)
+        disturbance estimate is reset (the prediction error is not the model's there). A ``u``
+        that is not 4 finite numbers or a ``t`` that is not a valid time is not recorded."""
+        ua = np.asarray(u, dtype=float)
+        if ua.shape == (4,) and bool(np.all(np.isfinite(ua))) and time_ok(t):  # else: ignored
+            self.dead_time.record(ua, float(t))
         if holding:
             self.disturbance.reset()
 
@@ -254,6 +281,7 @@ class ShootingController:
     def _rollout_guess(self, x: Array, ref: ReferenceSamples) -> None:
         """Initialize the guess by simulating the model under saturated h(x) from ``x``."""
         cfg = self.config
+        self._stale = False
         self.X[0] = x
         ddt = self._dist_step()
         for i in range(self.n_stages):
@@ -626,9 +654,36 @@ class ShootingController:
             disturbance=self._dist.copy() if self._dist_on else None,
         )
 
+    def _accepts(self, xa: Array | None, t: float) -> bool:
+        """Whether the measurement ``xa`` (from :func:`~rti_nmpc.measurement.as_state`) at
+        ``t`` is accepted (see :mod:`rti_nmpc.measurement`)."""
+        return xa is not None and time_ok(t) and bool(within_bounds(xa, self._x_bounds))
+
+    def _rejected(self, t: float, prep_s: float, t_start: float) -> StepResult:
+        """Result for a rejected measurement taken at ``t`` (possibly not a valid time):
+        the hold command, recorded as sent when ``t`` is valid; nothing else is touched."""
+        ok_t = time_ok(t)
+        self._stale = True  # the guess planned commands that the hold replaced
+        res = self._invalid(float(t) + self._shift_s if ok_t else math.nan, prep_s, t_start)
+        if self._records and ok_t:
+            self.dead_time.record(res.u0, float(t))  # what the caller sends (no plan)
+        return res
+
+    def _jumped(self, xa: Array) -> bool:
+        """Whether the solve at the measurement ``xa`` starts cold rather than from the guess:
+        a measurement was rejected since the last solve (the guess planned commands that the
+        hold replaced), or ``xa`` is too far from the guess's stage 0
+        (:data:`rti_nmpc.measurement.JUMP_TOLERANCE`)."""
+        return self.initialized and (self._stale or bool(far_from(xa, self.X[0], self._jump_tol)))
+
+    def _cold_start_qp(self) -> None:
+        """Start OSQP's next solve cold: the current guess, zero duals, the configured rho."""
+        self.y = None
+        self.qp.cold_start(self._z_guess())
+
     def _invalid(self, t: float, prep_s: float, t_start: float) -> StepResult:
-        """Result for a non-finite or ill-shaped measurement: hold (zero input)."""
-        self._reset_guess()
+        """Result for a rejected measurement: hold (zero input). The guess and the warm start
+        are not changed (the next valid measurement starts cold anyway: :meth:`_jumped`)."""
         u0 = np.zeros(NU)
         fb_s = time.perf_counter() - t_start
         stab = StabilityInfo(

@@ -271,6 +271,23 @@ class ShootingQp:
         else:
             self._solver.warm_start(x=zs, y=ys)
 
+    def cold_start(self, z: Array) -> None:
+        """Start the next solve cold: primal ``z`` (unscaled; zeros where not finite), zero
+        duals, and OSQP's step size rho back at ``settings.rho`` (adaptive rho may have moved
+        it far on a hostile problem). For recovery paths, not the hot path."""
+        if self._solver is None:
+            return
+        self.warm_start(np.where(np.isfinite(z), z, 0.0), None)
+        self._reset_rho()
+
+    def _reset_rho(self) -> None:
+        """Put OSQP's rho back at ``settings.rho`` if adaptive rho changed it."""
+        if self._raw is not None:
+            if self._raw.get_settings().rho != self.settings.rho:
+                self._raw.update_rho(self.settings.rho)
+        elif self._solver is not None:
+            self._solver.update_settings(rho=self.settings.rho)
+
     def push_matrices(self) -> None:
         """Send changed ``P``/``A`` values to OSQP now (this refactorizes the KKT system).
 
@@ -315,12 +332,16 @@ class ShootingQp:
 
     def push_fused(self, warm: bool) -> None:
         """Send the values the fused preparation kernel wrote (scaled ``A`` data, ``q``,
-        ``l``, ``u``) to OSQP, and its scaled warm start if ``warm``."""
+        ``l``, ``u``) to OSQP, and its scaled warm start (the shifted guess and duals, or, if
+        not ``warm``, zero duals and rho reset: a cold start)."""
         raw = self._raw
         raw.update_data_mat(P_x=None, P_i=None, A_x=self._as.data, A_i=None)
         raw.update_data_vec(q=self._qs, l=self._los, u=self._his)
-        if warm:
-            raw.warm_start(self._z_ws, self._y_ws)
+        # cold (no duals): the kernel wrote zero duals; without this OSQP would start from
+        # its last iterate, which after a failed solve may be far off
+        raw.warm_start(self._z_ws, self._y_ws)
+        if not warm:
+            self._reset_rho()
         self._p_dirty = self._a_dirty = False
         self._vectors_synced = True
 

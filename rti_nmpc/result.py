@@ -101,7 +101,8 @@ class StabilityInfo(NamedTuple):
 
 
 class StepResult(NamedTuple):
-    """What one controller step returns; never NaN, never raised on solver failure.
+    """What one controller step returns; ``u0`` never NaN, never raised on solver failure or
+    on a bad measurement (``Status.INVALID_MEASUREMENT``, :mod:`rti_nmpc.measurement`).
 
     An immutable record (a named tuple: cheap to build in the feedback phase).
 
@@ -112,7 +113,8 @@ class StepResult(NamedTuple):
         x_pred: predicted states (N+1, 8) (the model's, z up), or None.
         u_pred: predicted inputs (N, 4), or None.
         qp_iterations: ADMM iterations (summed over SQP iterations).
-        sqp_iterations: QP solves in this step (1 for RTI).
+        sqp_iterations: QP solves in this step (1 for RTI; 2 when a failed warm-started solve
+            was repeated from a cold start, :mod:`rti_nmpc.measurement`).
         timing: preparation / feedback / total seconds.
         stability: the stability row's state.
         t_s: the time the step was computed for.

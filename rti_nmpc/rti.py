@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 
 from . import kernels
 from .errors import MeasurementError
-from .ocp import ShootingController, SolveOutcome
+from .measurement import as_state, measurement_problem, time_ok
+from .ocp import ShootingController, SolveOutcome, out_iterations, retry_cold
 from .qp import INF
 from .result import Fallback, StabilityInfo, Status, StepResult, Timing, status_from_osqp
 
@@ -50,9 +51,13 @@ class RtiController(ShootingController):
         it took. With a dead time, the vehicle is assumed to have been holding (zero
         commands) before ``t``."""
         t0 = time.perf_counter()
+        problem = measurement_problem(x, t, self._x_bounds)
+        if problem is not None:
+            raise MeasurementError(
+                f"initialize: {problem} (bounds: NmpcConfig.measurement_max_*, "
+                "rti_nmpc.measurement)"
+            )
         xa = np.asarray(x, dtype=float)
-        if xa.shape != (8,) or not np.all(np.isfinite(xa)):
-            raise MeasurementError(f"initialize: x must be 8 finite numbers, got {x!r}")
         self.reset()
         xa = self._predict_measured(xa, t)
         t = t + self._shift_s
@@ -70,6 +75,10 @@ class RtiController(ShootingController):
         """Preparation phase for the feedback at time ``t`` (s, the measurement's time): shift,
         sample, linearize. With a dead time ``D`` the problem is prepared for ``t + D``."""
         t0 = time.perf_counter()
+        if not time_ok(t):  # NaN, inf: nothing to prepare (the feedback reports the time)
+            self._prepared_t = None
+            self._prep_s = 0.0
+            return
         t = t + self._shift_s
         if not self.initialized:
             self._prepared_t = None  # nothing to linearize along yet: done in feedback
@@ -95,6 +104,8 @@ class RtiController(ShootingController):
         self.qp.push_all()
         if self.y is not None:
             self.qp.warm_start(self._z_guess(), self.y)
+        else:  # after a fallback or a reset: not OSQP's last (failed) iterate
+            self.qp.cold_start(self._z_guess())
         self._prepared_t = t
         self._prep_s = time.perf_counter() - t0
 
@@ -278,8 +289,34 @@ class RtiController(ShootingController):
             self._h_buf.tolist(),
             vdl,
         )
+        if self.y is not None and retry_cold(out):  # a warm solve failed: once more, cold
+            return self._solve_cold(xb.copy(), t, prep_s, t_start, max(1, iters))
         ref = self._window(self._k0, self._yaw_branch)
         return self._finish(xb.copy(), t, ref, out, prep_s, t_start, iters, 1)
+
+    def _solve_cold(
+        self, xa: Array, tt: float, prep_s: float, t_start: float, iters: int = 0
+    ) -> StepResult:
+        """Solve at ``xa`` (problem time ``tt``) from a cold start: the guess rolled out from
+        ``xa`` under the saturated LBSC law, zero duals, OSQP's rho reset. Used when the
+        measurement jumped away from the guess or a warm-started solve failed (``iters``: its
+        ADMM iterations; the step then reports 2 QP solves), so that whatever earlier steps
+        left in the guess or the solver cannot make a solvable problem fail."""
+        self.cold_restarts += 1
+        self._fused_t = None
+        self._prepared_t = None
+        self._rollout_guess(
+            xa, self.reference.sample(tt + self._stage_times, psi_hint=float(xa[3]))
+        )
+        self._t_solution = tt
+        self._ref = self._sample_reference(tt)
+        self._fill(self._ref)
+        self.qp.push_all()
+        self._cold_start_qp()
+        out = self._solve_at(xa, self._ref)
+        n_solves = 2 if iters else 1
+        iters += out_iterations(out)
+        return self._finish(xa, tt, self._ref, out, prep_s, t_start, iters, n_solves)
 
     def feedback(self, x: Array, t: float | None = None) -> StepResult:
         """Feedback phase: solve for the measured state ``x`` (8,) taken at ``t`` (s) and
@@ -298,17 +335,32 @@ class RtiController(ShootingController):
         use the model with d; the QP's dynamics use the d of the previous feedback (they are
         filled in the preparation, before the measurement). (1d) is then a statement about
         the model with the estimate (see :mod:`rti_nmpc.disturbance`).
+
+        A measurement that is not 8 finite numbers inside the plausibility bounds, or whose
+        ``t`` is not a finite time, is rejected (``Status.INVALID_MEASUREMENT``, ``u0 = 0``)
+        before it touches the guess, the estimate or the dead-time history
+        (:mod:`rti_nmpc.measurement`). The solve starts cold (a guess rolled out from ``x``)
+        after a rejected measurement or a fallback and when ``x`` jumped away from the guess;
+        a warm-started QP that fails other than by its iteration/time cap is solved once more
+        from a cold start in the same step (``sqp_iterations`` 2) before the fallback.
         """
         t_start = time.perf_counter()
-        if not self._compensating:
-            return self._feedback_at(x, t, t_start)
         tm = t
         if tm is None:
             tm = (self._prepared_t if self._prepared_t is not None else self._t_solution) - (
                 self._shift_s
             )
             tm = tm if math.isfinite(tm) else 0.0
-        xa = np.asarray(x, dtype=float)
+        xa = as_state(x)
+        if xa is None or not self._accepts(xa, tm):  # rejected (rti_nmpc.measurement)
+            prep_s = self._prep_s
+            self._prep_s = 0.0
+            self._prepared_t = None
+            self._fused_t = None
+            return self._rejected(tm, prep_s, t_start)
+        tm = float(tm)
+        if not self._compensating:
+            return self._feedback_at(xa, tm, t_start)
         res = self._feedback_at(self._predict_measured(xa, tm), tm + self._shift_s, t_start)
         self._record_sent(res, tm)
         return res
@@ -322,9 +374,11 @@ class RtiController(ShootingController):
         prep_s = self._prep_s
         self._prep_s = 0.0
         xa = np.asarray(x, dtype=float)
-        if xa.shape != (8,) or not math.isfinite(float(xa.sum())):  # NaN/inf anywhere -> sum
+        if xa.shape != (8,) or not math.isfinite(float(xa.sum())):  # (a prediction gone bad)
             self._prepared_t = None
             return self._invalid(tt, prep_s, t_start)
+        if self._jumped(xa):  # the guess is for another state: start cold
+            return self._solve_cold(xa, tt, prep_s, t_start)
         prepared = self._prepared_t is not None and self._same_time(self._prepared_t, tt)
         if prepared and self._fused_t is not None and self._same_time(self._fused_t, tt):
             self._prepared_t = None
@@ -343,10 +397,14 @@ class RtiController(ShootingController):
                     self._shift(min(k, self.n_stages))
             self._ref = self._sample_reference(tt)
             self._fill(self._ref)
+            if self.y is None:  # a fresh guess: not OSQP's last iterate
+                self._cold_start_qp()
         self._prepared_t = None
+        warm = self.y is not None
         out = self._solve_at(xa, self._ref)
-        iters = out.solution.iterations if out.solution is not None else 0
-        return self._finish(xa, tt, self._ref, out, prep_s, t_start, iters, 1)
+        if warm and retry_cold(out):  # a warm solve failed: once more, cold
+            return self._solve_cold(xa, tt, prep_s, t_start, max(1, out_iterations(out)))
+        return self._finish(xa, tt, self._ref, out, prep_s, t_start, out_iterations(out), 1)
 
     def _same_time(self, a: float, b: float) -> bool:
         """Sample times within a millionth of a period are the same sample (``k*dt + dt`` and
@@ -354,7 +412,12 @@ class RtiController(ShootingController):
         return abs(a - b) <= 1e-6 * self._dt
 
     def step(self, x: Array, t: float) -> StepResult:
-        """Prepare (if not yet prepared for ``t``) and feed back the measured state ``x``."""
+        """Prepare (if not yet prepared for ``t``) and feed back the measured state ``x``.
+
+        Never raises on bad numbers: a rejected measurement (:mod:`rti_nmpc.measurement`)
+        gives ``Status.INVALID_MEASUREMENT`` and the hold command ``u0 = 0``."""
+        if not time_ok(t):
+            return self.feedback(x, t)  # rejected there
         if self._prepared_t is None or not self._same_time(self._prepared_t, t + self._shift_s):
             self.prepare(t)
         return self.feedback(x, t)

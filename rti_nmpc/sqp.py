@@ -16,8 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import NmpcConfig, OsqpSettings
+from .measurement import as_state
 from .model import rk4
-from .ocp import ShootingController
+from .ocp import ShootingController, SolveOutcome, retry_cold
 from .reference import Reference, ReferenceSamples
 from .result import Fallback, StepResult
 from .vehicle import Vehicle
@@ -82,9 +83,15 @@ class SqpController(ShootingController):
         """Solve P(x(t)) to convergence at the measured state ``x`` (8,) and time ``t`` (s).
 
         With a dead time ``D`` the problem is P(x_hat(t + D)), the measurement predicted over
-        the commands in flight (as for :class:`~rti_nmpc.rti.RtiController`)."""
+        the commands in flight (as for :class:`~rti_nmpc.rti.RtiController`). A rejected
+        measurement gives ``Status.INVALID_MEASUREMENT`` and ``u0 = 0``
+        (:mod:`rti_nmpc.measurement`); SQP iterations from the shifted guess that end in a failed
+        QP are repeated once from a cold start (the rolled-out LBSC guess)."""
         t_start = time.perf_counter()
-        xa = np.asarray(x, dtype=float)
+        xa = as_state(x)
+        if xa is None or not self._accepts(xa, t):  # rejected (rti_nmpc.measurement)
+            return self._rejected(t, 0.0, t_start)
+        t = float(t)
         if not self._compensating:
             return self._step_at(xa, t, t_start)
         res = self._step_at(self._predict_measured(xa, t), t + self._shift_s, t_start)
@@ -96,19 +103,35 @@ class SqpController(ShootingController):
         if xa.shape != (8,) or not np.all(np.isfinite(xa)):
             return self._invalid(t, 0.0, t_start)
         xa = self._align_yaw(xa)
-        if not self.initialized:
+        cold = not self.initialized
+        if not cold:
+            k = round((t - self._t_solution) / self._dt)
+            cold = k < 0 or k > self.n_stages
+            if not cold and k > 0:
+                self._shift(k)
+            if not cold and self._jumped(xa):  # the guess is for another state
+                cold = True
+                self.cold_restarts += 1
+        if cold:
             self._rollout_guess(
                 xa, self.reference.sample(t + self._stage_times, psi_hint=float(xa[3]))
             )
-        else:
-            k = round((t - self._t_solution) / self._dt)
-            if k < 0 or k > self.n_stages:
-                self._rollout_guess(
-                    xa, self.reference.sample(t + self._stage_times, psi_hint=float(xa[3]))
-                )
-            elif k > 0:
-                self._shift(k)
+            self._cold_start_qp()
         ref = self._sample_reference(t)
+        outcome, qp_iters, n_iter = self._iterate(xa, ref)
+        if not cold and retry_cold(outcome):  # a warm start failed: once more, cold
+            self.cold_restarts += 1
+            self._rollout_guess(xa, ref)
+            self._cold_start_qp()
+            outcome, more_qp, more_sqp = self._iterate(xa, ref)
+            qp_iters += more_qp
+            n_iter += more_sqp
+        # the final QP solution is the converged point (its u0 satisfies the row exactly)
+        return self._finish(xa, t, ref, outcome, 0.0, t_start, qp_iters, n_iter)
+
+    def _iterate(self, xa: Array, ref: ReferenceSamples) -> tuple[SolveOutcome, int, int]:
+        """SQP iterations from the current guess at the state ``xa``: the last solve's outcome,
+        the ADMM iterations and the QP solves."""
         qp_iters = 0
         outcome = None
         n_iter = 0
@@ -137,5 +160,4 @@ class SqpController(ShootingController):
             if alpha == 1.0 and step_norm < self.tol:
                 break
         assert outcome is not None
-        # the final QP solution is the converged point (its u0 satisfies the row exactly)
-        return self._finish(xa, t, ref, outcome, 0.0, t_start, qp_iters, n_iter)
+        return outcome, qp_iters, n_iter

@@ -27,6 +27,15 @@ def load_toml(path: str | Path) -> dict[str, Any]:
             return tomllib.load(fh)
     except FileNotFoundError:
         raise FileFormatError(str(p), "file not found") from None
+    except IsADirectoryError:
+        raise FileFormatError(str(p), "is a directory, not a TOML file") from None
+    except OSError as exc:
+        raise FileFormatError(str(p), f"cannot read it: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(
+            str(p),
+            f"not a TOML text file (not UTF-8: byte {exc.start} is 0x{exc.object[exc.start]:02x})",
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise FileFormatError(str(p), f"not valid TOML: {exc}") from None
 

@@ -24,7 +24,16 @@ from .errors import ConfigError, FileFormatError
 from .tomlfile import check_keys, expect_table, load_toml
 
 AXES = ("u", "v", "w", "r")
-_VEHICLE_KEYS = ("name", "gain", "tau_s", "input_scale", "delay_s", "description")
+_VEHICLE_KEYS = (
+    "name",
+    "gain",
+    "tau_s",
+    "input_scale",
+    "delay_s",
+    "description",
+    "disturbance_bandwidth_rad_s",
+    "disturbance_lead_s",
+)
 
 
 def _four_positive(name: str, values: Sequence[float]) -> tuple[float, float, float, float]:
@@ -75,6 +84,13 @@ class Vehicle:
             at ``t`` starts to act at ``t + delay_s[i]``. A file may give one number for all
             axes; it is stored as four. The controllers compensate it (``NmpcConfig.dead_time``).
         description: free text (provenance of the numbers).
+        disturbance_bandwidth_rad_s: optional, the disturbance estimator's bandwidth this
+            vehicle's state estimate calls for (rad/s): a position estimate that wanders
+            against the velocity (PX4 SIH) is followed better by a faster estimate, one that
+            does not (ArduCopter SITL) only passes more noise. The ``autopilot`` profile takes
+            it in place of its own (:func:`rti_nmpc.config.weight_profile`). None: no opinion.
+        disturbance_lead_s: optional, likewise the estimate's lead along its rate, s
+            (``NmpcConfig.disturbance_lead_s``).
     """
 
     name: str = "m100"
@@ -83,6 +99,8 @@ class Vehicle:
     input_scale: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     delay_s: float | tuple[float, float, float, float] = 0.0
     description: str = field(default="", compare=False)
+    disturbance_bandwidth_rad_s: float | None = None
+    disturbance_lead_s: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "gain", _four_positive("gain", self.gain))
@@ -91,6 +109,36 @@ class Vehicle:
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError("name", self.name, "give a non-empty string")
         object.__setattr__(self, "delay_s", _four_delays(self.delay_s))
+        for key, lo, hi in (
+            ("disturbance_bandwidth_rad_s", 0.0, 15.0),
+            ("disturbance_lead_s", 0.0, 2.0),
+        ):
+            v = getattr(self, key)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(key, v, "give a number (or leave it out)")
+            if not (
+                math.isfinite(v) and (lo < v if key.endswith("rad_s") else lo <= v) and v <= hi
+            ):
+                raise ConfigError(
+                    key,
+                    v,
+                    f"must be a number in ({lo:g}, {hi:g}]"
+                    if key.endswith("rad_s")
+                    else f"must be a number of seconds in [{lo:g}, {hi:g}]",
+                )
+            object.__setattr__(self, key, float(v))
+
+    @property
+    def disturbance_settings(self) -> dict[str, float]:
+        """The ``NmpcConfig`` disturbance settings this file gives (empty when none)."""
+        out: dict[str, float] = {}
+        if self.disturbance_bandwidth_rad_s is not None:
+            out["disturbance_bandwidth_rad_s"] = self.disturbance_bandwidth_rad_s
+        if self.disturbance_lead_s is not None:
+            out["disturbance_lead_s"] = self.disturbance_lead_s
+        return out
 
     @property
     def delays(self) -> tuple[float, float, float, float]:
@@ -170,6 +218,8 @@ class Vehicle:
         if self.description:
             desc = self.description.replace("\\", "\\\\").replace('"', '\\"')
             lines.append(f'description = "{desc}"')
+        for key, value in self.disturbance_settings.items():
+            lines.append(f"{key} = {value!r}")
         return "\n".join(lines) + "\n"
 
 

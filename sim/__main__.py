@@ -4,4 +4,5 @@ import sys
 
 from .cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when re-imported by a spawned process (Dask's workers)
+    sys.exit(main())

@@ -3,6 +3,7 @@
     rti-nmpc sim SCENARIO [overrides] [--out DIR] [--json PATH] [--plot] [--format png|svg|pdf]
     rti-nmpc compare SCENARIO [--out DIR] [--format png|svg|pdf] [--set NAME] [--duration S]
     rti-nmpc plot LOG.npz [LOG.npz ...] [--out DIR] [--format ...]
+    rti-nmpc plot FLIGHT.tlog|.bin|.ulg [--vehicle FILE]   (the flight review: bridge.review)
     rti-nmpc scenarios
 
 SCENARIO is a built-in name (``rti-nmpc scenarios`` lists them) or a path to a TOML file.
@@ -21,6 +22,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import logging
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -42,6 +45,10 @@ EXTERNAL: dict[str, tuple[str, str]] = {
         "identify K, tau and delay per axis from a flight log or a step-test flight",
     ),
     "profile": ("sim.profile:add_parser", "profile the controller's step time"),
+    "sweep": (
+        "sweep.cli:add_parser",
+        "run a robustness sweep (a grid / random samples over scenario keys) on Dask",
+    ),
 }
 
 Handler = Callable[[argparse.Namespace], int]
@@ -109,6 +116,14 @@ def _add_overrides(p: argparse.ArgumentParser) -> None:
         choices=("paper", "autopilot"),
         help="weight profile: paper (SPEC 4) or autopilot (R = 10 I, for dead time)",
     )
+    g.add_argument(
+        "--key",
+        dest="keys",
+        action="append",
+        metavar="KEY=VALUE",
+        help="set any scenario key before the file is checked (repeatable), e.g. "
+        "plant.gain_error[1]=1.5, plant.gusts[*].v_max_m_s=0.3, controller.kind=lbsc",
+    )
 
 
 def dead_time_arg(text: str) -> float | str:
@@ -124,10 +139,79 @@ def dead_time_arg(text: str) -> float | str:
     return v
 
 
-def _load(args: argparse.Namespace) -> Any:
-    from .scenario import load_scenario
+#: override option -> (attribute, check): "pos" finite > 0, "nonneg" finite >= 0, "int1" >= 1
+_OVERRIDE_CHECKS: tuple[tuple[str, str, str], ...] = (
+    ("--duration", "duration", "pos"),
+    ("--vt", "vt", "pos"),
+    ("--gain-error", "gain_error", "pos"),
+    ("--plant-delay", "plant_delay", "nonneg"),
+    ("--horizon", "horizon", "int1"),
+    ("--seed", "seed", "int0"),
+)
 
-    sc = load_scenario(args.scenario)
+
+def _check_overrides(args: argparse.Namespace) -> None:
+    """Every numeric override is checked here, so the message names the option."""
+    for option, attr, rule in _OVERRIDE_CHECKS:
+        v = getattr(args, attr, None)
+        if v is None:
+            continue
+        if rule == "pos" and not (math.isfinite(v) and v > 0):
+            raise UsageError(f"{option} {v:g}: give a finite number > 0")
+        if rule == "nonneg" and not (math.isfinite(v) and v >= 0):
+            raise UsageError(f"{option} {v:g}: give a finite number >= 0")
+        if rule == "int1" and v < 1:
+            raise UsageError(f"{option} {v}: give a whole number >= 1")
+        if rule == "int0" and v < 0:
+            raise UsageError(f"{option} {v}: give a whole number >= 0")
+    if getattr(args, "plant_delay", None) is not None and args.plant_delay > 5:
+        raise UsageError(f"--plant-delay {args.plant_delay:g}: at most 5 s")
+
+
+def _load(args: argparse.Namespace) -> Any:
+    from .scenario import ScenarioValueError, check_samples, load_scenario
+
+    _check_overrides(args)
+    if getattr(args, "keys", None):
+        from .overrides import load_scenario_with_keys, parse_assignment
+
+        sc = load_scenario_with_keys(args.scenario, [parse_assignment(k) for k in args.keys])
+    else:
+        sc = load_scenario(args.scenario)
+    duration = getattr(args, "duration", None)
+    if duration is not None:
+        try:
+            check_samples(duration, sc.dt_s, "--duration")
+        except ScenarioValueError as exc:
+            raise UsageError(str(exc)) from None
+    try:
+        return _with_overrides(sc, args)
+    except RtiNmpcError as exc:  # a value only the controller can judge (e.g. --horizon 900)
+        raise UsageError(_option_named(str(exc))) from None
+
+
+_FIELD_OPTIONS = {
+    "[scenario] duration_s": "--duration",
+    "scenario.duration_s": "--duration",
+    "[timing] v_t": "--vt",
+    "timing.v_t": "--vt",
+    "horizon": "--horizon",
+    "plant.gain_error": "--gain-error",
+    "plant.delay_s": "--plant-delay",
+    "dead_time": "--dead-time",
+    "seed": "--seed",
+}
+
+
+def _option_named(msg: str) -> str:
+    """A config error of an override, with the field replaced by the option's name."""
+    for field, option in _FIELD_OPTIONS.items():
+        if msg.startswith(field + ":"):
+            return option + msg[len(field) :]
+    return msg
+
+
+def _with_overrides(sc: Any, args: argparse.Namespace) -> Any:
     return sc.with_overrides(
         controller=getattr(args, "controller", None),
         horizon=getattr(args, "horizon", None),
@@ -148,23 +232,19 @@ def _default_out(name: str) -> Path:
 
 
 def _summary(m: dict[str, Any]) -> str:
-    def f(v: Any, unit: str = "") -> str:
-        if v is None:
-            return "n/a"
-        if isinstance(v, bool):
-            return "yes" if v else "no"
-        return f"{v:.4g}{unit}" if isinstance(v, float) else f"{v}{unit}"
+    from .textfmt import converged_text
+    from .textfmt import num as f
 
     st = m["step_time_ms"]
     parts = [
-        f"rmse {f(m['rmse_pos_m'], ' m')} (tail {f(m['rmse_pos_tail_m'], ' m')})",
-        f"converged at {f(m['converge_time_s'], ' s')}",
-        f"max|u| {f(m['max_abs_u'])}, saturated {f(100 * m['saturation_fraction'])} %",
+        f"rmse {f(m['rmse_pos_m'], 'm')} (tail {f(m['rmse_pos_tail_m'], 'm')})",
+        converged_text(m["converge_time_s"]),
+        f"max|u| {f(m['max_abs_u'])}, saturated {f(100 * m['saturation_fraction'], '%')}",
         f"diverged {f(m['diverged'])}",
     ]
     if m["min_obstacle_clearance_m"] is not None:
         parts.append(
-            f"clearance {f(m['min_obstacle_clearance_m'], ' m')}, collided {f(m['collided'])}"
+            f"clearance {f(m['min_obstacle_clearance_m'], 'm')}, collided {f(m['collided'])}"
         )
     parts.append(
         f"fallbacks {m['fallback_steps']}, row infeasible {m['stability_row_infeasible_steps']}"
@@ -176,6 +256,7 @@ def _summary(m: dict[str, Any]) -> str:
 def _cmd_sim(args: argparse.Namespace) -> int:
     from .metrics import compute_metrics, json_safe
     from .runner import ProgressBar, run
+    from .textfmt import check_output_dir, check_output_file, write_text
 
     sc = _load(args)
     if args.plot:
@@ -183,14 +264,28 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
         if not available():
             raise UsageError("--plot needs matplotlib: pip install 'rti-nmpc[plot]'")
+    # output paths are checked before the run, not after it
+    if args.out:
+        check_output_dir(args.out, "--out")
+    elif args.plot:
+        check_output_dir(_default_out(sc.name), "--plot (default output directory)")
+    if args.json:
+        check_output_file(args.json, "--json")
     bar = ProgressBar(f"{sc.name} ({sc.controller_kind})") if not args.quiet else None
     log = run(sc, progress=bar)
+    if bar is not None:
+        bar.close()  # (a run that stopped early)
     metrics = compute_metrics(log)
     out_dir = Path(args.out) if args.out else (_default_out(sc.name) if args.plot else None)
     files: list[str] = []
     if out_dir is not None:
-        files.append(str(log.save(out_dir / f"{sc.name}.npz")))
-        files.append(str(log.save_csv(out_dir / f"{sc.name}.csv")))
+        try:
+            files.append(str(log.save(out_dir / f"{sc.name}.npz")))
+            files.append(str(log.save_csv(out_dir / f"{sc.name}.csv")))
+        except OSError as exc:
+            raise UsageError(
+                f"--out {out_dir}: cannot write the log: {exc.strerror or exc}"
+            ) from None
     if args.plot and out_dir is not None:
         from .plots import save_figures
 
@@ -217,10 +312,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         if args.json == "-":
             sys.stdout.write(text)
         else:
-            pj = Path(args.json)
-            pj.parent.mkdir(parents=True, exist_ok=True)
-            pj.write_text(text)
-            files.append(str(pj))
+            files.append(str(write_text(args.json, text, "--json")))
     if not args.quiet and args.json != "-":
         print(f"{sc.name} ({sc.controller_kind}, {sc.duration_s:g} s):\n  {_summary(metrics)}")
         for fp in files:
@@ -230,8 +322,10 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 # -- compare ---------------------------------------------------------------------------------
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from .compare import markdown_table, run_set, save_results
+    from .claims import claims_markdown
+    from .compare import claims_of, markdown_table, run_set, save_results
     from .plots import available
+    from .textfmt import check_output_dir
 
     sc = _load(args)
     if not available() and not args.no_plots:
@@ -239,10 +333,16 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             "compare draws figures with matplotlib: pip install 'rti-nmpc[plot]' "
             "(or pass --no-plots)"
         )
-    res = run_set(sc, args.set, progress=not args.quiet)
     out = Path(args.out) if args.out else _default_out(f"compare-{sc.name}")
+    check_output_dir(out, "--out")
+    res = run_set(sc, args.set, progress=not args.quiet)
     files = save_results(res, out, fmt=args.format, plots=not args.no_plots)
     print(f"# {sc.name}: comparison ({sc.duration_s:g} s)\n")
+    claims = claims_of(res)
+    if claims:
+        print("## Claims (README: Claims and what we measure)\n")
+        print(claims_markdown(claims))
+        print("\n## Metrics\n")
     print(markdown_table(res.rows))
     if not args.quiet:
         print(f"\nwrote {len(files)} files to {out}/")
@@ -252,20 +352,19 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 # -- plot ------------------------------------------------------------------------------------
 def _cmd_plot(args: argparse.Namespace) -> int:
     from .compare import markdown_table
-    from .log import SimLog
     from .metrics import compute_metrics
-    from .plots import available, save_figures
+    from .plots import available, figure_prefix, save_figures
+    from .textfmt import check_output_dir
 
     if not available():
         raise UsageError("plot needs matplotlib: pip install 'rti-nmpc[plot]'")
-    logs = []
-    for p in args.logs:
-        try:
-            logs.append(SimLog.load(p))
-        except (OSError, KeyError, ValueError) as exc:
-            raise UsageError(f"{p}: not a readable SimLog ({exc})") from None
+    review = getattr(args, "review", False) or getattr(args, "vehicle", None) is not None
+    if review or any(Path(p).suffix.lower() in FLIGHT_LOG_SUFFIXES for p in args.logs):
+        return int(_external_function(FLIGHT_REVIEW, "plot (flight review)")(args))
+    logs = [_read_plot_log(p) for p in args.logs]
     out = Path(args.out) if args.out else Path(args.logs[0]).parent
-    paths = save_figures(logs, out, prefix=args.prefix or "", fmt=args.format)
+    check_output_dir(out, "--out" if args.out else "plot (the first log's directory)")
+    paths = save_figures(logs, out, prefix=args.prefix or figure_prefix(logs), fmt=args.format)
     rows = [{"label": lg.name, "metrics": compute_metrics(lg)} for lg in logs]
     print(markdown_table(rows))
     for p in paths:
@@ -273,9 +372,70 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_scenarios(args: argparse.Namespace) -> int:
-    from .scenario import SCENARIO_DIR, builtin_scenarios, load_scenario
+#: flight-log suffixes that are not our .npz/.csv (read by a reader of the autopilot's format)
+FLIGHT_LOG_SUFFIXES = (".tlog", ".bin", ".ulg")
+#: ``plot`` of a flight log (.tlog/.bin/.ulg, or --review/--vehicle): the flight review,
+#: ``function(args) -> int``, imported lazily like :data:`EXTERNAL` (sim never imports bridge)
+FLIGHT_REVIEW = "bridge.review:plot_command"
 
+
+def _external_function(target: str, what: str) -> Handler:
+    """The function ``"module:function"``, imported now; UsageError if it cannot be."""
+    mod_name, _, fn_name = target.partition(":")
+    try:
+        fn: Handler = getattr(importlib.import_module(mod_name), fn_name)
+    except ImportError as exc:
+        missing = getattr(exc, "name", None) or str(exc)
+        hint = " (pip install 'rti-nmpc[mavlink]')" if "mavlink" in str(missing) else ""
+        raise UsageError(f"{what} is not available: cannot import {missing}{hint}") from None
+    except AttributeError:
+        raise UsageError(f"{what} is not available: {target} not found") from None
+    return fn
+
+
+def _read_plot_log(path: str) -> Any:
+    """A log for ``plot``: our .npz or .csv (``sim --out``, ``fly --log``); errors in one line."""
+    from .log import LogFormatError, read_log
+
+    suffix = Path(path).suffix.lower()
+    if suffix in FLIGHT_LOG_SUFFIXES:
+        raise UsageError(
+            f"{path}: plot reads the .npz or .csv log of 'rti-nmpc sim --out' / 'fly --log', "
+            f"not a {suffix} flight log"
+        )
+    try:
+        return read_log(path)
+    except LogFormatError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from .scenario import SCENARIO_DIR, builtin_scenarios, load_scenario, scenario_text
+    from .textfmt import check_output_file
+
+    if args.show is not None:
+        sys.stdout.write(scenario_text(args.show))
+        return 0
+    if args.new is not None:
+        builtin, out = args.new
+        p = Path(out)
+        if p.suffix != ".toml":
+            raise UsageError(f"--new {builtin} {out}: the output file must end in .toml")
+        if p.exists() and not args.force:
+            raise UsageError(f"--new {builtin} {out}: the file exists (add --force to replace it)")
+        check_output_file(p, f"--new {builtin}")
+        name = args.name or p.stem
+        text = scenario_text(builtin, name)
+        from .scenario import loads_scenario
+
+        loads_scenario(text, str(p))  # what is written loads back
+        from .textfmt import write_text
+
+        write_text(p, text, f"--new {builtin}")
+        print(
+            f"wrote {p} (scenario {name!r}, from the built-in {builtin!r}); run: rti-nmpc sim {p}"
+        )
+        return 0
     for name in builtin_scenarios():
         sc = load_scenario(name)
         print(f"{name:20s} {sc.description}")
@@ -308,6 +468,12 @@ def _load_external(name: str, subparsers: Any) -> None:
         raise UsageError(f"subcommand {name!r} is not available: {target} not found") from None
 
 
+def _help_formatter() -> type[argparse.HelpFormatter]:
+    from .textfmt import HelpFormatter
+
+    return HelpFormatter
+
+
 def build_parser(load_external: str | None = None) -> argparse.ArgumentParser:
     """The argument parser; ``load_external`` names the external subcommand to import."""
     from . import __version__
@@ -317,7 +483,7 @@ def build_parser(load_external: str | None = None) -> argparse.ArgumentParser:
         description="Real-time-iteration Lyapunov NMPC for quadrotors: simulation, "
         "comparison with the paper's Appendix F, and tools.",
     )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("-V", "--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser(
@@ -364,14 +530,50 @@ def build_parser(load_external: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_compare)
 
-    p = sub.add_parser("plot", help="draw the figures from saved logs (.npz)")
+    p = sub.add_parser(
+        "plot",
+        help="draw the figures from saved logs (.npz), or the review of a flight log "
+        "(.tlog, DataFlash .bin, ULog .ulg)",
+        description="Our .npz/.csv logs: the simulation figures. A flight log (.tlog, "
+        "ArduPilot DataFlash .bin, PX4 ULog .ulg; or our log with --review): the flight review "
+        "(trajectory, commanded vs measured velocity per axis, flight modes shaded, and the "
+        "first-order model's response with --vehicle FILE).",
+    )
     p.add_argument("logs", nargs="+", metavar="LOG")
     p.add_argument("--out", metavar="DIR", help="output directory (default: the first log's)")
     p.add_argument("--prefix", metavar="NAME", help="file name prefix")
     p.add_argument("--format", choices=("png", "svg", "pdf"), default="png")
+    p.add_argument(
+        "--review", action="store_true", help="the flight review also for our .npz/.csv logs"
+    )
+    p.add_argument(
+        "--vehicle",
+        metavar="NAME|PATH",
+        help="flight review: overlay this vehicle's first-order response (K, tau, delay) to the "
+        "commands (e.g. the file 'rti-nmpc identify --out' wrote)",
+    )
     p.set_defaults(func=_cmd_plot)
 
-    p = sub.add_parser("scenarios", help="list the built-in scenarios")
+    p = sub.add_parser(
+        "scenarios",
+        help="list the built-in scenarios, show one, or start your own from one",
+        description="List the built-in scenarios. --show NAME prints one as TOML (with its "
+        "comments); --new NAME OUT.toml writes it to OUT.toml under a new name (OUT's stem, "
+        "or --name), so that your runs' outputs take your name, not the built-in's.",
+        formatter_class=_help_formatter(),
+    )
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--show", metavar="NAME", help="print the built-in scenario NAME as TOML")
+    g.add_argument(
+        "--new",
+        nargs=2,
+        metavar=("NAME", "OUT.toml"),
+        help="write the built-in NAME to OUT.toml, renamed, to edit and run",
+    )
+    p.add_argument(
+        "--name", metavar="NEW", help="with --new: the scenario name (default: OUT's stem)"
+    )
+    p.add_argument("--force", action="store_true", help="with --new: replace an existing file")
     p.set_defaults(func=_cmd_scenarios)
 
     for name, (_, help_text) in EXTERNAL.items():
@@ -405,6 +607,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 2
+    notices = None if getattr(args, "quiet", False) else _show_core_notices()
     try:
         return int(args.func(args))
     except UsageError as exc:
@@ -416,6 +619,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if notices is not None:
+            logging.getLogger(KERNEL_LOGGER).removeHandler(notices)
+
+
+#: the core's logger for its one-time notices (rti_nmpc.kernels: the first compilation)
+KERNEL_LOGGER = "rti_nmpc.kernels"
+
+
+def _show_core_notices() -> logging.Handler:
+    """Show the core's INFO notices on stderr as ``rti-nmpc: ...`` lines (the kernels'
+    first compilation: "compiling the controller kernels, first run only"); the core itself
+    prints nothing. Returns the handler (removed again when the command ends)."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"{PROG}: %(message)s"))
+    handler.setLevel(logging.INFO)
+    logger = logging.getLogger(KERNEL_LOGGER)
+    logger.addHandler(handler)
+    if logger.getEffectiveLevel() > logging.INFO:
+        logger.setLevel(logging.INFO)
+    return handler
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .claims import ClaimRow, claims_for, claims_markdown
 from .log import SimLog
 from .metrics import compute_metrics, json_safe
 from .runner import ProgressBar, run
@@ -117,12 +118,18 @@ def traversal_time(log: SimLog, x_target_m: float) -> float | None:
 
 @dataclass
 class CompareResult:
-    """Logs and metrics of a comparison set."""
+    """Logs and metrics of a comparison set (``set_name``: the set that was run)."""
 
     scenario: Scenario
     labels: list[str]
     logs: list[SimLog]
     rows: list[dict[str, Any]]
+    set_name: str = ""
+
+
+def claims_of(res: CompareResult) -> list[ClaimRow]:
+    """The paper's claims evaluated on this set's runs (empty for a set without claims)."""
+    return claims_for(res.set_name or res.scenario.name, res.rows, res.scenario.nmpc.u_max)
 
 
 def run_set(
@@ -152,7 +159,8 @@ def run_set(
                 "metrics": m,
             }
         )
-    return CompareResult(sc, labels, logs, rows)
+    key = set_name if set_name is not None else sc.name
+    return CompareResult(sc, labels, logs, rows, key if key in COMPARISON_SETS else "")
 
 
 _TABLE_COLS: tuple[tuple[str, str], ...] = (
@@ -186,15 +194,23 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     cols = [(k, h) for k, h in _TABLE_COLS if any(k in r["metrics"] for r in rows)]
     if not any(r["metrics"].get("min_obstacle_clearance_m") is not None for r in rows):
         cols = [(k, h) for k, h in cols if k not in ("min_obstacle_clearance_m", "collided")]
-    head = "| run | " + " | ".join(h for _, h in cols) + " | step ms (median / p99) |"
+    head = (
+        "| run | "
+        + " | ".join(h.replace("|", "\\|") for _, h in cols)
+        + " | step ms (median / p99) |"
+    )
     sep = "|---|" + "---|" * len(cols) + "---|"
     lines = [head, sep]
     for r in rows:
         m = r["metrics"]
         st = m.get("step_time_ms", {})
         tms = f"{_fmt(st.get('median'))} / {_fmt(st.get('p99'))}"
+        cells = [
+            "never" if k == "converge_time_s" and m.get(k) is None else _fmt(m.get(k))
+            for k, _ in cols
+        ]
         lines.append(
-            "| " + r["label"] + " | " + " | ".join(_fmt(m.get(k)) for k, _ in cols) + f" | {tms} |"
+            "| " + r["label"].replace("|", "\\|") + " | " + " | ".join(cells) + f" | {tms} |"
         )
     return "\n".join(lines)
 
@@ -210,11 +226,17 @@ def save_results(
         slug = _slug(label)
         written.append(log.save(out / f"{slug}.npz"))
         written.append(log.save_csv(out / f"{slug}.csv"))
-    payload = {"scenario": res.scenario.name, "runs": json_safe(res.rows)}
+    claims = claims_of(res)
+    payload = {
+        "scenario": res.scenario.name,
+        "claims": [c.to_mapping() for c in claims],
+        "runs": json_safe(res.rows),
+    }
     pj = out / "metrics.json"
     pj.write_text(json.dumps(payload, indent=2) + "\n")
     pm = out / "metrics.md"
-    pm.write_text(f"# {res.scenario.name}: comparison\n\n{markdown_table(res.rows)}\n")
+    claims_md = f"## Claims\n\n{claims_markdown(claims)}\n\n## Metrics\n\n" if claims else ""
+    pm.write_text(f"# {res.scenario.name}: comparison\n\n{claims_md}{markdown_table(res.rows)}\n")
     written += [pj, pm]
     if plots:
         from .plots import save_figures

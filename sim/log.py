@@ -16,6 +16,9 @@ from __future__ import annotations
 
 import csv
 import json
+import math
+import zipfile
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +26,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from rti_nmpc.errors import RtiNmpcError
 
 Array = NDArray[np.float64]
 
@@ -151,21 +156,145 @@ class SimLog:
 
     @classmethod
     def load(cls, path: str | Path) -> SimLog:
-        """Read a log written by :meth:`save`."""
-        with np.load(Path(path), allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            meta.pop("format_version", None)
-            kwargs: dict[str, Any] = {}
-            n = data["t"].shape[0]
-            for name, shape, kind in COLUMNS:
-                if name in data.files:
-                    kwargs[name] = data[name]
-                else:  # tolerate logs from older writers
-                    kwargs[name] = _blank(n, shape, kind)
-        return cls(meta=meta, **kwargs)
+        """Read a log written by :meth:`save` (never unpickles).
 
-    def save_csv(self, path: str | Path) -> Path:
-        """Write one CSV row per sample (times in s, step times in ms)."""
+        A missing, empty, truncated or damaged file raises :class:`LogFormatError` naming
+        the file (no traceback of the zip/npy layers)."""
+        p = Path(path)
+        _check_readable(p)
+        try:
+            with np.load(p, allow_pickle=False) as data:
+                if "meta" not in data.files or "t" not in data.files:
+                    raise LogFormatError(
+                        f"{p}: not a log written by 'rti-nmpc sim --out' / 'fly --log' "
+                        "(no 'meta' and 't' arrays)"
+                    )
+                meta = json.loads(str(data["meta"]))
+                if not isinstance(meta, dict):
+                    raise LogFormatError(f"{p}: damaged log: 'meta' is not a JSON object")
+                meta.pop("format_version", None)
+                kwargs: dict[str, Any] = {}
+                n = data["t"].shape[0]
+                if n > MAX_LOG_ROWS:
+                    raise LogFormatError(f"{p}: {n} rows, more than a log holds ({MAX_LOG_ROWS})")
+                for name, shape, kind in COLUMNS:
+                    if name in data.files:
+                        kwargs[name] = data[name]
+                    else:  # tolerate logs from older writers
+                        kwargs[name] = _blank(n, shape, kind)
+            log = cls(meta=meta, **kwargs)
+            _check_meta(log)
+            return log
+        except LogFormatError:
+            raise
+        except _DAMAGED as exc:
+            raise LogFormatError(f"{p}: damaged or not a log .npz ({_why(exc)})") from None
+
+    @classmethod
+    def load_csv(cls, path: str | Path) -> SimLog:
+        """Read a log CSV written by :meth:`save_csv` (``sim --out``, ``fly --log``).
+
+        The CSV holds no metadata: the run is named after the file, ``dt_s`` is the median
+        sample interval, ``u_max`` 1 and there are no obstacles. A last line cut mid-way (a
+        run that was killed) is dropped; an unparsable value reads as NaN. Raises
+        :class:`LogFormatError` naming the file and the missing columns."""
+        p = Path(path)
+        _check_readable(p)
+        try:
+            with p.open(newline="", encoding="utf-8") as fh:
+                reader = csv.reader(fh)
+                header = next(reader, None)
+                if header is None:
+                    raise LogFormatError(f"{p}: empty file, not a log CSV")
+                rows: list[list[str]] = []
+                skipped = 0
+                for row in reader:
+                    if len(row) != len(header):
+                        skipped += 1
+                        continue
+                    rows.append(row)
+                    if len(rows) > MAX_LOG_ROWS:
+                        raise LogFormatError(f"{p}: more rows than a log holds ({MAX_LOG_ROWS})")
+        except LogFormatError:
+            raise
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise LogFormatError(f"{p}: cannot read it as a log CSV ({_why(exc)})") from None
+        col = {name: i for i, name in enumerate(header)}
+        need = ["t_s", *STATE_NAMES, *(f"{n}_ref" for n in STATE_NAMES), *INPUT_NAMES]
+        missing = [c for c in need if c not in col]
+        if missing:
+            raise LogFormatError(
+                f"{p}: not a log CSV written by 'rti-nmpc sim --out' / 'fly --log' "
+                f"(missing columns: {', '.join(missing[:6])}{' ...' if len(missing) > 6 else ''})"
+            )
+        n = len(rows)
+
+        def fcol(name: str, scale: float = 1.0) -> Array:
+            if name not in col:
+                return np.full(n, np.nan)
+            i = col[name]
+            return np.array([_float(r[i]) for r in rows], dtype=float) * scale
+
+        def bcol(name: str) -> NDArray[np.bool_]:
+            i = col.get(name)
+            return np.array([i is not None and r[i].strip() == "1" for r in rows], dtype=bool)
+
+        def scol(name: str) -> NDArray[np.str_]:
+            i = col.get(name)
+            return np.array([r[i] if i is not None else "" for r in rows], dtype=str).reshape(n)
+
+        def icol(name: str) -> NDArray[np.int64]:
+            v = fcol(name)
+            return np.where(np.isfinite(v), v, 0).astype(np.int64)
+
+        def block(names: list[str]) -> Array:
+            return np.stack([fcol(c) for c in names], axis=1) if n else np.zeros((0, len(names)))
+
+        t = fcol("t_s")
+        state = block(list(STATE_NAMES))
+        meas_names = [f"{s}_meas" for s in STATE_NAMES]
+        measured = block(meas_names) if all(c in col for c in meas_names) else state.copy()
+        dt = float(np.median(np.diff(t))) if n > 1 and np.all(np.isfinite(t[:2])) else 0.1
+        meta: dict[str, Any] = {
+            "name": p.stem,
+            "dt_s": dt if math.isfinite(dt) and dt > 0 else 0.1,
+            "u_max": 1.0,
+            "obstacles": [],
+            "source": "csv",
+        }
+        if skipped:
+            meta["csv_skipped_rows"] = skipped
+        return cls(
+            t=t,
+            state=state,
+            measured=measured,
+            reference=block([f"{s}_ref" for s in STATE_NAMES]),
+            input=block(list(INPUT_NAMES)),
+            wind=block(["wind_x", "wind_y", "wind_z"]),
+            V=fcol("V"),
+            vdot=fcol("vdot"),
+            vdot_lbsc=fcol("vdot_lbsc"),
+            status=scol("status"),
+            fallback=scol("fallback"),
+            stab_enabled=bcol("stab_enabled"),
+            stab_feasible=bcol("stab_feasible"),
+            stab_active=bcol("stab_active"),
+            stab_softened=bcol("stab_softened"),
+            stab_projected=bcol("stab_projected"),
+            qp_iterations=icol("qp_iterations"),
+            sqp_iterations=icol("sqp_iterations"),
+            prep_s=fcol("prep_ms", 1e-3),
+            feedback_s=fcol("feedback_ms", 1e-3),
+            total_s=fcol("total_ms", 1e-3),
+            disturbance=block(["dist_x_m_s", "dist_y_m_s", "dist_z_m_s", "dist_psi_rad_s"]),
+            meta=meta,
+        )
+
+    def save_csv(self, path: str | Path, append: bool = False) -> Path:
+        """Write one CSV row per sample (times in s, step times in ms).
+
+        ``append``: add the rows to an existing file without a header (a log streamed to disk
+        in chunks, e.g. the bridge's flight log)."""
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         header = (
@@ -201,9 +330,10 @@ class SimLog:
             ]
         )
         err = self.position_error
-        with p.open("w", newline="") as fh:
+        with p.open("a" if append else "w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(header)
+            if not append:
+                w.writerow(header)
             for k in range(len(self)):
                 row: list[Any] = [f"{self.t[k]:.6f}"]
                 row += [f"{v:.9g}" for v in self.state[k]]
@@ -238,6 +368,79 @@ class SimLog:
                 row += [f"{v:.9g}" for v in self.disturbance[k]]
                 w.writerow(row)
         return p
+
+
+class LogFormatError(RtiNmpcError, ValueError):
+    """A log file (``.npz``/``.csv``) is missing, empty, truncated, damaged or not ours."""
+
+
+#: the most rows a log file may hold (the simulator's sample limit, ``sim.scenario.MAX_SAMPLES``)
+MAX_LOG_ROWS = 1_000_000
+
+#: what reading a damaged .npz can raise from the zip, zlib, npy and JSON layers
+_DAMAGED: tuple[type[BaseException], ...] = (
+    OSError,
+    EOFError,
+    ValueError,
+    KeyError,
+    IndexError,
+    TypeError,
+    AttributeError,
+    NotImplementedError,
+    OverflowError,
+    MemoryError,
+    zipfile.BadZipFile,
+    zlib.error,
+)
+
+
+def _why(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if "allow_pickle" in text:  # never point the user at unsafe loading
+        return "it holds pickled objects, which are never loaded"
+    return text[:200]
+
+
+def _check_readable(p: Path) -> None:
+    if p.is_dir():
+        raise LogFormatError(f"{p}: is a directory, not a log file")
+    if not p.exists():
+        raise LogFormatError(f"{p}: no such file")
+    try:
+        size = p.stat().st_size
+    except OSError as exc:
+        raise LogFormatError(f"{p}: cannot read it ({_why(exc)})") from None
+    if size == 0:
+        raise LogFormatError(f"{p}: empty file, not a log")
+
+
+def _check_meta(log: SimLog) -> None:
+    """The metadata the plots and metrics read must have the right types."""
+    try:
+        float(log.meta.get("u_max", 1.0))
+        float(log.meta.get("dt_s", 0.1))
+        str(log.meta.get("name", "run"))
+        _ = log.obstacles
+    except (TypeError, ValueError, KeyError, IndexError) as exc:
+        raise LogFormatError(f"damaged log metadata ({_why(exc)})") from None
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
+
+
+def read_log(path: str | Path) -> SimLog:
+    """A :class:`SimLog` from our ``.npz`` or ``.csv`` (dispatch on the suffix)."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix == ".npz":
+        return SimLog.load(p)
+    if suffix == ".csv":
+        return SimLog.load_csv(p)
+    raise LogFormatError(f"{p}: not a log file; give the .npz or .csv of 'sim --out' / 'fly --log'")
 
 
 def _blank(n: int, shape: tuple[int, ...], kind: str) -> Any:

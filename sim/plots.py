@@ -50,6 +50,10 @@ _STATE_LABELS = (
     "r [rad/s]",
 )
 _INPUT_LABELS = ("u_x", "u_y", "u_z", "u_psi")
+_INPUT_UNITS = ("m/s", "m/s", "m/s", "rad/s")
+#: the figures :func:`save_figures` writes, in order (``disturbance`` and ``stability`` only
+#: when a log holds them); the files are ``<prefix>_<figure>.<fmt>``
+FIGURE_NAMES = ("trajectory", "states", "inputs", "lyapunov_error", "disturbance", "stability")
 
 
 def available() -> bool:
@@ -194,11 +198,32 @@ def states_figure(logs: Sequence[SimLog], title: str | None = None) -> Figure:
     return fig
 
 
+def input_scale(log: SimLog) -> tuple[float, float, float, float] | None:
+    """The vehicle's setpoint per unit of normalized input (m/s, m/s, m/s, rad/s), if logged."""
+    s = log.meta.get("input_scale")
+    if s is None:
+        ctrl = log.meta.get("controller")
+        veh = ctrl.get("vehicle") if isinstance(ctrl, dict) else None
+        s = veh.get("input_scale") if isinstance(veh, dict) else None
+    try:
+        vals = tuple(float(v) for v in s) if s is not None else ()
+    except (TypeError, ValueError):
+        return None
+    if len(vals) != 4 or not all(np.isfinite(vals)) or min(vals) <= 0:
+        return None
+    return (vals[0], vals[1], vals[2], vals[3])
+
+
 def inputs_figure(logs: Sequence[SimLog], title: str | None = None) -> Figure:
-    """The four normalized commands of every run with the ``±u_max`` bounds (F3, F5, F7)."""
+    """The four normalized commands of every run with the ``±u_max`` bounds (F3, F5, F7).
+
+    The left axis is the normalized input (unitless, in [-u_max, u_max]); the right axis
+    the setpoint it stands for through the vehicle's ``input_scale`` (m/s, rad/s for yaw),
+    when the log records it."""
     fig = _new((10.0, 8.0))
     axes = fig.subplots(4, 1, sharex=True)
     umax = logs[0].u_max
+    scale = input_scale(logs[0])
     for j in range(4):
         ax = axes[j]
         for i, lg in enumerate(logs):
@@ -210,7 +235,13 @@ def inputs_figure(logs: Sequence[SimLog], title: str | None = None) -> Figure:
         )
         ax.axhline(-umax, color="k", linestyle=":", linewidth=1.0)
         ax.set_ylim(-1.15 * umax, 1.15 * umax)
-        ax.set_ylabel(_INPUT_LABELS[j])
+        ax.set_ylabel(f"{_INPUT_LABELS[j]} [normalized]")
+        if scale is not None:
+            k = scale[j]
+            sec = ax.secondary_yaxis(
+                "right", functions=(lambda u, k=k: u * k, lambda v, k=k: v / k)
+            )
+            sec.set_ylabel(f"setpoint [{_INPUT_UNITS[j]}]")
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("t [s]")
     axes[0].legend(loc="upper right", fontsize=8, ncol=min(len(logs) + 1, 4))
@@ -277,6 +308,71 @@ def disturbance_figure(logs: Sequence[SimLog], title: str | None = None) -> Figu
     return fig
 
 
+def has_stability(log: SimLog) -> bool:
+    """True when the log holds the stability row's values (an NMPC run with the row on)."""
+    return bool(np.any(log.stab_enabled)) and bool(
+        np.any(np.isfinite(log.vdot) & np.isfinite(log.vdot_lbsc))
+    )
+
+
+def stability_figure(logs: Sequence[SimLog], title: str | None = None) -> Figure:
+    """The stability row (1d) at work, per run: ``V_dot(x, u0)`` of the applied input against
+    its bound ``V_dot(x, h(x))`` (the LBSC law's), and the margin between them.
+
+    The row demands ``V_dot(x, u0) <= V_dot(x, h(x))``; steps where it is active (``u0`` on
+    the row), where ``u0`` was projected onto it after the solve, and where it was infeasible
+    and softened are marked. Values are in V's units per second (symlog scale)."""
+    runs = [lg for lg in logs if has_stability(lg)] or list(logs[:1])
+    fig = _new((10.0, 3.2 * len(runs) + 2.0))
+    axes = fig.subplots(len(runs) + 1, 1, sharex=True, squeeze=False)[:, 0]
+    marks = (
+        ("stab_active", "active", "^", "tab:green"),
+        ("stab_projected", "projected", "x", "tab:orange"),
+        ("stab_softened", "softened", "o", "tab:red"),
+    )
+    for i, lg in enumerate(runs):
+        ax = axes[i]
+        ax.plot(lg.t, lg.vdot_lbsc, "k--", linewidth=1.2, label="V_dot(x, h(x)) (bound)")
+        ax.plot(lg.t, lg.vdot, color=_color(i), linewidth=1.2, label="V_dot(x, u0) (applied)")
+        for attr, label, marker, color in marks:
+            on = np.asarray(getattr(lg, attr), dtype=bool) & np.isfinite(lg.vdot)
+            if np.any(on):
+                hollow = attr == "stab_active"  # drawn under the others, so left open
+                ax.scatter(
+                    lg.t[on],
+                    lg.vdot[on],
+                    marker=marker,
+                    s=55 if hollow else 18,
+                    **({"facecolors": "none", "edgecolors": color} if hollow else {"color": color}),
+                    label=f"{label} ({int(on.sum())} steps)",
+                    zorder=3,
+                )
+        ax.set_yscale("symlog", linthresh=1e-3)
+        ax.set_ylabel("V_dot [1/s]")
+        ax.set_title(lg.name, fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="lower right", fontsize=8)
+        margin = lg.vdot - lg.vdot_lbsc
+        axes[-1].plot(lg.t, margin, color=_color(i), linewidth=1.0, label=lg.name)
+    axm = axes[-1]
+    axm.axhline(0.0, color="k", linestyle=":", linewidth=1.0, label="row boundary")
+    axm.set_yscale("symlog", linthresh=1e-4)
+    axm.set_ylabel("V_dot(x,u0) - V_dot(x,h(x))")
+    axm.set_xlabel("t [s]")
+    axm.grid(True, which="both", alpha=0.3)
+    axm.legend(loc="best", fontsize=8)
+    fig.suptitle(title or "Stability row (1d): V_dot(x, u0) <= V_dot(x, h(x))")
+    return fig
+
+
+def figure_prefix(logs: Sequence[SimLog]) -> str:
+    """The file-name prefix of ``plot``: the first log's scenario name (as ``sim --plot``)."""
+    if not logs:
+        return ""
+    name = logs[0].meta.get("scenario_name") or logs[0].name
+    return "".join(c if c.isalnum() or c in "-_." else "-" for c in str(name)) or "run"
+
+
 def save_figures(
     logs: Sequence[SimLog],
     out_dir: str | Path,
@@ -287,8 +383,9 @@ def save_figures(
 ) -> list[Path]:
     """Draw the four figures from ``logs`` and save them in ``out_dir``; returns the paths.
 
-    A fifth, ``disturbance`` (the estimate against the true wind), when a log holds a
-    disturbance estimate."""
+    Files are ``<prefix>_<figure>.<fmt>`` (:data:`FIGURE_NAMES`). ``disturbance`` (the
+    estimate against the true wind) is drawn when a log holds a disturbance estimate and
+    ``stability`` (:func:`stability_figure`) when a log holds the stability row's values."""
     if fmt not in FORMATS:
         raise ValueError(f"figure format {fmt!r}: use one of {', '.join(FORMATS)}")
     if not logs:
@@ -305,6 +402,10 @@ def save_figures(
     }
     if any(has_disturbance(lg) for lg in logs):
         figs["disturbance"] = disturbance_figure(logs, f"{t}disturbance estimate vs true wind")
+    if any(has_stability(lg) for lg in logs):
+        figs["stability"] = stability_figure(
+            logs, f"{t}stability row (1d): V_dot(x, u0) <= V_dot(x, h(x))"
+        )
     paths = []
     for name, fig in figs.items():
         p = out / f"{pre}{name}.{fmt}"

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -43,6 +44,8 @@ import numpy as np
 from rti_nmpc import kernels
 from rti_nmpc.benchmark import TimingRun, run_timing
 
+from .textfmt import HelpFormatter, check_output_file
+
 
 def add_parser(subparsers: Any) -> None:
     """Register ``profile`` with the ``rti-nmpc`` command line."""
@@ -50,7 +53,7 @@ def add_parser(subparsers: Any) -> None:
         "profile",
         help="profile the controller's step time",
         description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument(
         "scenario",
@@ -68,7 +71,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--no-stability", action="store_true", help="without the stability row")
     p.add_argument(
         "--budget-ms",
-        type=float,
+        type=budget_ms_arg,
         default=1.0,
         help="step-time budget for the miss count (default 1 ms)",
     )
@@ -81,6 +84,17 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU")
     p.set_defaults(func=run_profile)
+
+
+def budget_ms_arg(text: str) -> float:
+    """argparse type of ``--budget-ms``: a finite step-time budget > 0 ms."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a step-time budget in ms, > 0")
+    return v
 
 
 def _horizons(text: str) -> list[int]:
@@ -100,6 +114,10 @@ def run_profile(args: argparse.Namespace) -> int:
     horizons = _horizons(args.horizons)
     if args.steps < 2:
         raise ValueError("--steps: give at least 2 samples")
+    if args.json not in (None, "-"):
+        check_output_file(args.json, "--json")
+    if args.plot is not None:
+        check_output_file(args.plot, "--plot")
     if args.cpu is not None:
         try:
             os.sched_setaffinity(0, {args.cpu})

@@ -15,7 +15,6 @@ Sample loop (sample period ``dt``), for ``k = 0 .. n_steps - 1``:
 from __future__ import annotations
 
 import sys
-import time
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
@@ -23,6 +22,8 @@ from typing import Any
 import numpy as np
 
 from rti_nmpc import LbscController, RtiController, SqpController
+from rti_nmpc.errors import MeasurementError
+from rti_nmpc.measurement import measurement_problem
 
 from .log import LogRecorder, SimLog
 from .plant import Plant
@@ -87,6 +88,13 @@ def run(sc: Scenario, progress: ProgressFn | None = None, label: str | None = No
     rec = LogRecorder(log_meta(sc, label))
     is_rti = isinstance(ctrl, RtiController)
     y = plant.measure()
+    problem = measurement_problem(sc.x0, 0.0, sc.nmpc.measurement_bounds)
+    if problem is not None:  # every step would be rejected: say so instead of holding
+        raise MeasurementError(
+            f"{sc.name}: the controller rejects the initial state: {problem} "
+            "(see [controller] measurement_max_position_m, ..._yaw_rad, ..._velocity_m_s, "
+            "..._yaw_rate_rad_s)"
+        )
     prepared = False
     if is_rti and hasattr(ctrl, "initialize"):
         # one-time setup (first guess, OSQP setup) outside the loop, as on a vehicle
@@ -108,27 +116,43 @@ def run(sc: Scenario, progress: ProgressFn | None = None, label: str | None = No
 
 
 class ProgressBar:
-    """A one-line text progress bar on a terminal (``stream`` must be a TTY to draw)."""
+    """A progress bar for :func:`run`'s ``progress`` callback (``bar(done, total)``), drawn by
+    tqdm: rate and time left, a widget in a notebook, nothing when ``stream`` (default
+    stderr) is not a terminal (piped, redirected). :meth:`close` ends it early (a run that
+    stopped before ``total``)."""
 
-    def __init__(self, label: str, stream: Any = None, width: int = 30) -> None:
+    def __init__(self, label: str, stream: Any = None, width: int | None = None) -> None:
+        from tqdm.auto import tqdm as auto_tqdm
+
         self.stream = stream if stream is not None else sys.stderr
-        self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._tqdm = auto_tqdm
+        # (in Jupyter tqdm.auto is the notebook widget, which draws whatever the stream)
+        notebook = any(c.__module__ == "tqdm.notebook" for c in auto_tqdm.__mro__)
+        self.enabled = notebook or bool(getattr(self.stream, "isatty", lambda: False)())
         self.label = label
-        self.width = width
-        self._last = -1.0
-        self._t0 = time.perf_counter()
+        self.width = width  # total columns (None: the terminal's)
+        self._bar: Any = None
 
     def __call__(self, done: int, total: int) -> None:
         if not self.enabled or total <= 0:
             return
-        now = time.perf_counter()
-        if done < total and now - self._last < 0.1:
-            return
-        self._last = now
-        frac = done / total
-        fill = round(self.width * frac)
-        bar = "#" * fill + "-" * (self.width - fill)
-        self.stream.write(f"\r{self.label} [{bar}] {100 * frac:5.1f}% {now - self._t0:5.1f}s")
+        if self._bar is None:
+            self._bar = self._tqdm(
+                total=total,
+                desc=self.label,
+                unit="step",
+                file=self.stream,
+                mininterval=0.1,
+                ncols=self.width,
+                dynamic_ncols=self.width is None,
+                leave=True,
+            )
+        self._bar.update(min(done, total) - self._bar.n)
         if done >= total:
-            self.stream.write("\n")
-        self.stream.flush()
+            self.close()
+
+    def close(self) -> None:
+        """End the bar (idempotent)."""
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None

@@ -52,6 +52,7 @@ anywhere is an error naming the key and the allowed ones)::
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -99,28 +100,130 @@ def builtin_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
+#: the most controller samples one run may have (``duration_s / dt_s``): about 1 GB of log
+MAX_SAMPLES = 1_000_000
+
+
+class ScenarioValueError(RtiNmpcError, ValueError):
+    """A scenario value has the wrong TOML type; the message names ``[table] key``."""
+
+
+def toml_type(value: Any) -> str:
+    """The TOML name of a parsed value's type (for messages): table, array, string, ..."""
+    if isinstance(value, Mapping):
+        return "a table"
+    if isinstance(value, (list, tuple)):
+        return "an array"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int):
+        return "an integer"
+    if isinstance(value, float):
+        return "a float"
+    return f"a {type(value).__name__} (date/time)"
+
+
+def _where(where: str) -> str:
+    """``plant.gusts[0].t_start_s`` -> ``[plant.gusts[0]] t_start_s``."""
+    table, dot, key = where.rpartition(".")
+    return f"[{table}] {key}" if dot and table else where
+
+
+def check_samples(duration_s: float, dt_s: float, what: str) -> int:
+    """The number of samples of a run, or a :class:`ScenarioValueError` over :data:`MAX_SAMPLES`.
+
+    ``what`` names the cause in the message (``[scenario] duration_s`` or ``--duration``)."""
+    ratio = duration_s / dt_s if dt_s > 0 else math.inf
+    sep = " " if what.startswith("-") else " = "
+    if not ratio <= MAX_SAMPLES:
+        raise ScenarioValueError(
+            f"{what}{sep}{duration_s:g} s with dt_s = {dt_s:g} s gives {ratio:.3g} samples; "
+            f"at most {MAX_SAMPLES:,} samples per run (shorten the run or raise dt_s)"
+        )
+    return math.floor(ratio + 1e-9)
+
+
+def _check_path_types(ptab: Mapping[str, Any]) -> None:
+    """Each path parameter has the TOML type its kind expects (named ``[path] key``)."""
+    cls = PATH_KINDS.get(str(ptab.get("kind")))
+    if cls is None:
+        return
+    defaults = {f.name: f.default for f in fields(cls) if f.init}  # type: ignore[arg-type]
+    for key, value in ptab.items():
+        if key == "kind" or key not in defaults:
+            continue
+        d = defaults[key]
+        if isinstance(d, tuple):
+            if not isinstance(value, (list, tuple)):
+                raise _expected(f"path.{key}", "an array", value)
+            for i, item in enumerate(value):
+                inner = d[0] if d else None
+                if isinstance(inner, tuple):
+                    _numlist(item, f"path.{key}[{i}]", len(inner))
+                else:
+                    _num(item, f"path.{key}[{i}]")
+        elif isinstance(d, (int, float)) and not isinstance(d, bool):
+            _num(value, f"path.{key}")
+
+
+def _check_controller_types(ct: Mapping[str, Any]) -> None:
+    """Each [controller] NmpcConfig key has the TOML type of its field (named by key)."""
+    for f in fields(NmpcConfig):
+        if f.name not in ct:
+            continue
+        value = ct[f.name]
+        ftype = str(f.type)
+        where = f"controller.{f.name}"
+        if f.name == "osqp":
+            if not isinstance(value, Mapping):
+                raise _expected(where, "a table of OSQP settings", value)
+        elif ftype.startswith("tuple"):
+            if not isinstance(value, (list, tuple)):
+                raise _expected(where, "an array of numbers", value)
+            for i, item in enumerate(value):
+                _num(item, f"{where}[{i}]")
+        elif ftype == "bool":
+            _bool(value, where)
+        elif ftype in ("int", "float"):
+            _num(value, where)
+        elif (
+            isinstance(f.default, str) and ftype != "DeadTimeSetting" and not isinstance(value, str)
+        ):
+            raise _expected(where, "a string", value)
+
+
+def _expected(where: str, what: str, value: Any) -> ScenarioValueError:
+    return ScenarioValueError(f"{_where(where)}: expected {what}, got {toml_type(value)}")
+
+
 def _num(value: Any, where: str, *, positive: bool = False, nonneg: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(where, value, f"give a number, not {type(value).__name__}")
+        raise _expected(where, "a number", value)
     v = float(value)
     if not math.isfinite(v):
-        raise ConfigError(where, value, "must be finite")
+        raise ConfigError(_where(where), value, "must be finite")
     if positive and v <= 0:
-        raise ConfigError(where, value, "must be > 0")
+        raise ConfigError(_where(where), value, "must be > 0")
     if nonneg and v < 0:
-        raise ConfigError(where, value, "must be >= 0")
+        raise ConfigError(_where(where), value, "must be >= 0")
     return v
 
 
 def _int(value: Any, where: str, lo: int = 0) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ConfigError(where, value, f"give a whole number >= {lo}")
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _expected(where, f"a whole number >= {lo}", value)
+    if value < lo:
+        raise ConfigError(_where(where), value, f"give a whole number >= {lo}")
     return int(value)
 
 
 def _numlist(value: Any, where: str, n: int) -> tuple[float, ...]:
-    if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise ConfigError(where, value, f"give a list of {n} numbers")
+    if not isinstance(value, (list, tuple)):
+        raise _expected(where, f"an array of {n} numbers", value)
+    if len(value) != n:
+        raise ConfigError(_where(where), value, f"give a list of {n} numbers")
     return tuple(_num(v, f"{where}[{i}]") for i, v in enumerate(value))
 
 
@@ -130,15 +233,21 @@ def _num_or_list(value: Any, where: str, n: int, *, positive: bool) -> float | t
         for v in vals:
             if (positive and v <= 0) or v < 0:
                 raise ConfigError(
-                    where, value, "every entry must be " + ("> 0" if positive else ">= 0")
+                    _where(where), value, "every entry must be " + ("> 0" if positive else ">= 0")
                 )
         return vals
     return _num(value, where, positive=positive, nonneg=not positive)
 
 
+def _axis(value: Any, where: str) -> str:
+    if value not in ("x", "y", "z"):
+        raise ConfigError(_where(where), value, "use 'x', 'y' or 'z' (inertial axis, z up)")
+    return str(value)
+
+
 def _bool(value: Any, where: str) -> bool:
     if not isinstance(value, bool):
-        raise ConfigError(where, value, "give true or false")
+        raise _expected(where, "true or false", value)
     return value
 
 
@@ -146,7 +255,9 @@ def _vehicle(spec: Any, where: str, base: Path | None, source: str) -> Vehicle:
     if isinstance(spec, Mapping):
         return Vehicle.from_mapping(spec, source)
     if not isinstance(spec, str) or not spec:
-        raise ConfigError(where, spec, "give a vehicle name (m100), a vehicle TOML path or a table")
+        raise ConfigError(
+            _where(where), spec, "give a vehicle name (m100), a vehicle TOML path or a table"
+        )
     if base is not None and (spec.endswith(".toml") or "/" in spec):
         cand = Path(spec) if Path(spec).is_absolute() else base / spec
         if cand.is_file():
@@ -154,7 +265,9 @@ def _vehicle(spec: Any, where: str, base: Path | None, source: str) -> Vehicle:
     try:
         return load_vehicle(spec)
     except FileFormatError as exc:
-        raise ConfigError(where, spec, f"not a built-in vehicle or readable file ({exc})") from None
+        raise ConfigError(
+            _where(where), spec, f"not a built-in vehicle or readable file ({exc})"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -187,19 +300,22 @@ class Scenario:
         _num(self.dt_s, "scenario.dt_s", positive=True)
         if self.duration_s < self.dt_s:
             raise ConfigError(
-                "scenario.duration_s",
+                "[scenario] duration_s",
                 self.duration_s,
                 f"must be at least one sample period dt_s = {self.dt_s}",
             )
+        check_samples(self.duration_s, self.dt_s, "[scenario] duration_s")
         _num(self.v_t, "timing.v_t", positive=True)
         if self.controller_kind not in CONTROLLER_KINDS:
             raise ConfigError(
-                "controller.kind",
+                "[controller] kind",
                 self.controller_kind,
                 f"use one of: {', '.join(CONTROLLER_KINDS)}",
             )
         if len(self.x0) != 8:
-            raise ConfigError("initial.state", self.x0, "give 8 numbers [x, y, z, psi, u, v, w, r]")
+            raise ConfigError(
+                "[initial] state", self.x0, "give 8 numbers [x, y, z, psi, u, v, w, r]"
+            )
         if self.nmpc.dt_s != self.dt_s or self.nmpc.obstacles != self.obstacles:
             object.__setattr__(
                 self, "nmpc", replace(self.nmpc, dt_s=self.dt_s, obstacles=self.obstacles)
@@ -240,7 +356,7 @@ class Scenario:
         sc = self
         ncfg: dict[str, Any] = {}
         if profile is not None:
-            ncfg.update(weight_profile(profile))
+            ncfg.update(weight_profile(profile, self.controller_vehicle))
         if dead_time is not None:
             ncfg["dead_time"] = dead_time
         if horizon is not None:
@@ -278,6 +394,7 @@ class Scenario:
             "name": self.controller_vehicle.name,
             "gain": list(self.controller_vehicle.gain),
             "tau_s": list(self.controller_vehicle.tau_s),
+            "input_scale": list(self.controller_vehicle.input_scale),
         }
         if self.controller_kind == "lbsc":
             return {
@@ -345,12 +462,13 @@ def _parse(data: Mapping[str, Any], source: str, base: Path | None, default_name
     sc = _section(data, "scenario", _SCENARIO_KEYS, source, required=True)
     name = sc.get("name", default_name)
     if not isinstance(name, str) or not name:
-        raise ConfigError("scenario.name", name, "give a non-empty string")
+        raise ConfigError("[scenario] name", name, "give a non-empty string")
     desc = sc.get("description", "")
     if not isinstance(desc, str):
-        raise ConfigError("scenario.description", desc, "give a string")
+        raise ConfigError("[scenario] description", desc, "give a string")
     duration = _num(sc.get("duration_s", 40.0), "scenario.duration_s", positive=True)
     dt = _num(sc.get("dt_s", 0.1), "scenario.dt_s", positive=True)
+    check_samples(duration, dt, "[scenario] duration_s")
 
     # path: kind and its parameters (rti_nmpc validates the keys per kind)
     ptab = expect_table(data.get("path"), "path", source) if "path" in data else None
@@ -360,10 +478,16 @@ def _parse(data: Mapping[str, Any], source: str, base: Path | None, default_name
         )
     if "kind" not in ptab:
         raise FileFormatError(source, f"[path] needs kind = one of {', '.join(sorted(PATH_KINDS))}")
+    if not isinstance(ptab["kind"], str):
+        raise _expected("path.kind", f"one of {', '.join(sorted(PATH_KINDS))}", ptab["kind"])
+    _check_path_types(ptab)
     try:
         path = path_from_mapping(ptab)
-    except TypeError as exc:
-        raise FileFormatError(source, f"[path] wrong type: {exc}") from None
+    except ConfigError as exc:
+        msg = str(exc)
+        raise FileFormatError(source, f"[path] {msg.removeprefix('path.')}") from None
+    except (TypeError, ValueError) as exc:
+        raise FileFormatError(source, f"[path] {exc}") from None
 
     tm = _section(data, "timing", _TIMING_KEYS, source)
     v_t = _num(tm.get("v_t", 0.2), "timing.v_t", positive=True)
@@ -389,7 +513,7 @@ def _parse(data: Mapping[str, Any], source: str, base: Path | None, default_name
         check_keys(gt, _GUST_KEYS, f"plant.gusts[{i}]", source)
         gusts.append(
             Gust(
-                axis=gt.get("axis", "y"),
+                axis=_axis(gt.get("axis", "y"), f"plant.gusts[{i}].axis"),
                 t_start_s=_num(gt.get("t_start_s", 0.0), f"plant.gusts[{i}].t_start_s"),
                 duration_s=_num(
                     gt.get("duration_s", 3.0), f"plant.gusts[{i}].duration_s", positive=True
@@ -424,34 +548,36 @@ def _parse(data: Mapping[str, Any], source: str, base: Path | None, default_name
         radius = _num(ot.get("radius_m", 0.25), f"obstacles[{i}].radius_m")
         if radius <= 0:
             raise ConfigError(
-                f"obstacles[{i}].radius_m", radius, "the safety radius r_s must be > 0 m"
+                f"[obstacles[{i}]] radius_m", radius, "the safety radius r_s must be > 0 m"
             )
         obs.append(Obstacle((center[0], center[1]), radius))
 
     allowed_ctrl = tuple(
         sorted({f.name for f in fields(NmpcConfig)} - set(_CTRL_FORBIDDEN) | set(_CTRL_EXTRA))
     )
-    ct = dict(data.get("controller", {})) if "controller" in data else {}
     if "controller" in data:
         expect_table(data["controller"], "controller", source)
+    ct = dict(data.get("controller", {})) if "controller" in data else {}
+    if "controller" in data:
         for key, why in _CTRL_FORBIDDEN.items():
             if key in ct:
                 raise FileFormatError(
                     source, f"[controller] key {key!r} is not allowed here: {why}"
                 )
         check_keys(ct, allowed_ctrl, "controller", source)
+    _check_controller_types(ct)
     kind = ct.pop("kind", "nmpc")
-    if kind not in CONTROLLER_KINDS:
-        raise ConfigError("controller.kind", kind, f"use one of: {', '.join(CONTROLLER_KINDS)}")
+    if not isinstance(kind, str) or kind not in CONTROLLER_KINDS:
+        raise ConfigError("[controller] kind", kind, f"use one of: {', '.join(CONTROLLER_KINDS)}")
     cveh = _vehicle(ct.pop("vehicle", "m100"), "controller.vehicle", base, source)
     sqp_iter = _int(ct.pop("sqp_max_iterations", 50), "controller.sqp_max_iterations", lo=1)
     sqp_tol = _num(ct.pop("sqp_tol", 1e-9), "controller.sqp_tol", positive=True)
     profile = ct.pop("profile", "paper")
     if not isinstance(profile, str) or profile not in WEIGHT_PROFILES:
         raise ConfigError(
-            "controller.profile", profile, f"use one of: {', '.join(WEIGHT_PROFILES)}"
+            "[controller] profile", profile, f"use one of: {', '.join(WEIGHT_PROFILES)}"
         )
-    ct = {**weight_profile(profile), **ct}  # explicit weights override the profile's
+    ct = {**weight_profile(profile, cveh), **ct}  # explicit weights override the profile's
     for key in ("stability_constraint", "obstacle_cost"):
         if key in ct:
             _bool(ct[key], f"controller.{key}")
@@ -465,6 +591,8 @@ def _parse(data: Mapping[str, Any], source: str, base: Path | None, default_name
         ct["osqp"] = dict(ct["osqp"])
     try:
         nmpc = NmpcConfig.from_mapping({**ct, "dt_s": dt, "obstacles": tuple(obs)})
+    except ConfigError as exc:
+        raise FileFormatError(source, f"[controller] {exc}") from None
     except TypeError as exc:
         raise FileFormatError(source, f"[controller] wrong type: {exc}") from None
 
@@ -525,10 +653,55 @@ def resolve_scenario_path(spec: str | Path) -> Path:
     p = Path(s)
     if p.is_file():
         return p
+    if p.is_dir():
+        raise FileFormatError(s, "is a directory; give a scenario TOML file or a built-in name")
+    if p.exists():
+        raise FileFormatError(s, "not a regular file; give a scenario TOML file")
     raise FileFormatError(
         s,
         "no such scenario file or built-in scenario; built-ins: " + ", ".join(builtin_scenarios()),
     )
+
+
+_NAME_LINE = re.compile(r'^(\s*name\s*=\s*)"[^"\n]*"(.*)$', re.MULTILINE)
+
+
+def scenario_text(builtin: str, new_name: str | None = None) -> str:
+    """The TOML text of the built-in scenario ``builtin`` (comments kept), renamed.
+
+    With ``new_name`` the ``[scenario] name`` becomes ``new_name`` (so a run's outputs take
+    the new name, not the built-in's) and a header says where the file came from; the file
+    loads back as the same scenario under the new name. Raises :class:`FileFormatError` for
+    an unknown built-in."""
+    path = SCENARIO_DIR / f"{builtin}.toml"
+    if "/" in builtin or "\\" in builtin or not path.is_file():
+        raise FileFormatError(
+            builtin, "not a built-in scenario; built-ins: " + ", ".join(builtin_scenarios())
+        )
+    text = path.read_text()
+    if new_name is None:
+        return text
+    if not new_name or any(c in new_name for c in '"\\\n'):
+        raise ConfigError("[scenario] name", new_name, "give a name without quotes or newlines")
+    head, sep, rest = text.partition("[scenario]\n")
+    if not sep:  # pragma: no cover - every built-in has a [scenario] table
+        raise FileFormatError(builtin, "no [scenario] table")
+    end = rest.find("\n[")  # the [scenario] table ends at the next table header
+    section, tail = (rest, "") if end < 0 else (rest[: end + 1], rest[end + 1 :])
+    section, n = _NAME_LINE.subn(
+        lambda m: f'{m.group(1)}"{new_name}"{m.group(2)}', section, count=1
+    )
+    if n == 0:
+        section = f'name = "{new_name}"\n' + section
+    body = section + tail
+    header = (
+        f'# Scenario "{new_name}", started from the built-in "{builtin}" '
+        f"(rti-nmpc scenarios --new {builtin} ...).\n"
+        "# Edit freely: the layout of every table is in sim/scenario.py (module docstring) and\n"
+        "# in the README (Running one scenario); an unknown key is an error naming the allowed\n"
+        f"# ones. Run it with: rti-nmpc sim <this file>   (outputs are named {new_name}*)\n#\n"
+    )
+    return header + head + sep + body
 
 
 def load_scenario(spec: str | Path) -> Scenario:

@@ -591,12 +591,14 @@ def fly_cli(
     on_line: Callable[[str], None] | None = None,
     command: str = "fly",
     package: str = "bridge",
+    on_start: Callable[[subprocess.Popen[bytes]], None] | None = None,
 ) -> FlyRun:
     """Run ``python -m <package> <command> ARGS`` (default ``bridge fly``; ``sim identify``
     is ``rti-nmpc identify``), bounded by ``timeout_s``.
 
     Its stdout+stderr are read line by line (each line time-stamped); ``on_line(line)`` is
-    called for each, in this thread (fault injection: kill the SITL on "flying ...").
+    called for each, in this thread (fault injection: kill the SITL on "flying ...");
+    ``on_start(proc)`` once the process is started (to signal it later, for example).
     On timeout the process group gets SIGINT (the bridge's Ctrl-C path), then is killed, and
     an AssertionError says so.
     """
@@ -612,6 +614,8 @@ def fly_cli(
         preexec_fn=_die_with_parent,
         env=env,
     )
+    if on_start is not None:  # e.g. keep the process to send it a signal later
+        on_start(proc)
     run = FlyRun(-1)
     assert proc.stdout is not None
     sel = selectors.DefaultSelector()

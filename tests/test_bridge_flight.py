@@ -149,9 +149,12 @@ def test_mode_changed_by_someone_else_stops_commanding(circle):
     assert "left GUIDED" in result.message and "LOITER" in result.message
     assert "stopped commanding" in result.message
     t_change = next(t for t, e in stub.events if "externally" in e)
-    # the next heartbeat (1 Hz) shows the change; nothing is sent after it
+    # the next heartbeat (1 Hz) shows the change; after it the bridge steers no more: while it
+    # checks for contradicting heartbeats (mode_change_confirm_s = 2.5 s, issue 12 item 2) it
+    # sends only zero-velocity setpoints, which LOITER ignores, then nothing at all
     late = [s for s in stub.setpoints if s.t_s > t_change + 1.2]
-    assert late == []
+    assert all((s.vx, s.vy, s.vz, s.yaw_rate, s.obeyed) == (0, 0, 0, 0, False) for s in late)
+    assert [s for s in late if s.t_s > t_change + 1.2 + 2.5 + 0.3] == []
     assert not any("LAND" in e for _, e in stub.events)  # no exit action: the pilot has control
     assert time.monotonic() - t0 < 30
 

@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 
 from bridge._simapi import PlantConfig, load_scenario
-from bridge.excite import ExcitationFlight, plan_excitation
+from bridge.excite import ExcitationFlight, plan_excitation, stale_limit_s
 from bridge.identify import AXES
 from bridge.runner import FlyOptions
 from bridge.testing import LOOPBACK, fast_thread_switching, fly_against_stub, start_stub, wait_until
@@ -337,8 +337,34 @@ def test_excitation_faults_are_handled_like_the_bridge(tmp_path, fault):
         assert result.exit_code == 6 and "telemetry is" in result.message
         assert "mode GUIDED -> LAND" in [e for _, e in stub.events]
         t_pause = next(t for t, e in stub.events if "telemetry paused" in e)
-        # stale after 0.25 s of vehicle time; up to ~40 ms of wall latency on a loaded machine
-        # is another 0.3 s at x8
-        moving = [s for s in stub.setpoints if s.t_s > t_pause + 0.6 and abs(s.vx) + abs(s.vy) > 0]
+        # stale after 0.25 s of vehicle time, widened to 50 ms of wall time at x8 (0.4 s,
+        # bridge.excite.stale_limit_s); up to ~40 ms of wall latency on a loaded machine is
+        # another 0.3 s at x8
+        limit = stale_limit_s(0.25, 8.0) + 0.35
+        moving = [
+            s for s in stub.setpoints if s.t_s > t_pause + limit and abs(s.vx) + abs(s.vy) > 0
+        ]
         assert not moving
     assert len(result.log) >= 20  # the samples flown before the fault are kept
+
+
+def test_excitation_stale_limit_allows_for_the_vehicle_clocks_speed_up(tmp_path):
+    """At x10 the 0.25 s stale limit is 25 ms of wall time, less than one scheduling hiccup
+    (issue 12 item 9: aborted on 0.28 s old telemetry at x10): a 0.3 s gap of vehicle time is
+    ridden out (the limit is at least 50 ms of wall time, 0.5 s at x10), a long one still
+    aborts."""
+    assert stale_limit_s(0.25, 1.0) == 0.25 and stale_limit_s(0.25, 10.0) == pytest.approx(0.5)
+    base = load_vehicle("arducopter-sitl")
+    plan, _ = plan_excitation(("u",), (0.5,) * 4, step_s=1.0, hold_s=1.0, box_m=3.0)
+
+    def gap(stub, flight):
+        started = wait_until(lambda: len(flight.samples["t"]) >= 20 or flight.stop_requested, 20.0)
+        if started and not flight.stop_requested:
+            stub.pause_telemetry(0.3)
+
+    result, stub = excite(
+        "ardupilot", PlantConfig(vehicle=base), base, plan, tmp_path / "g.tlog", speedup=10.0,
+        during=gap,
+    )  # fmt: skip
+    assert any("telemetry paused" in e for _, e in stub.events)
+    assert result.exit_code == 0, result.message

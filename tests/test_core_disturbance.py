@@ -5,6 +5,7 @@ a sample); the estimate's truth is that wind."""
 
 import math
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,11 +17,13 @@ from rti_nmpc import (
     RtiController,
     SqpController,
     Vehicle,
+    load_vehicle,
     lyapunov,
 )
+from rti_nmpc.config import weight_profile
 from rti_nmpc.deadtime import DeadTime
 from rti_nmpc.disturbance import DisturbanceEstimator
-from rti_nmpc.errors import ConfigError
+from rti_nmpc.errors import ConfigError, FileFormatError
 from rti_nmpc.model import rk4_step
 from rti_nmpc.paths import Circle
 
@@ -40,9 +43,10 @@ def _fly(
     noise: np.ndarray | None = None,
     bandwidth: float = 2.0,
     controller: str = "rti",
+    **extra: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closed loop on the circle: (estimates (n, 4), winds (n, 4), position errors (n,))."""
-    cfg = NmpcConfig(disturbance=mode, disturbance_bandwidth_rad_s=bandwidth)
+    cfg = NmpcConfig(disturbance=mode, disturbance_bandwidth_rad_s=bandwidth, **extra)
     ctrl: RtiController | LbscController = (
         LbscController(VEH, REF, cfg) if controller == "lbsc" else RtiController(VEH, REF, cfg)
     )
@@ -215,6 +219,11 @@ def test_off_is_the_nominal_controller():
         ("disturbance_bandwidth_rad_s", math.nan),
         ("disturbance_max_m_s", -1.0),
         ("disturbance_max_m_s", 0.0),
+        ("disturbance_lead_s", -0.1),
+        ("disturbance_lead_s", 3.0),
+        ("disturbance_lead_s", math.inf),
+        ("disturbance_rate_bandwidth_rad_s", 0.0),
+        ("disturbance_rate_bandwidth_rad_s", 20.0),
     ],
 )
 def test_config_rejects_bad_disturbance_settings(field, value):
@@ -319,3 +328,67 @@ def test_a_longer_kinematic_baseline_averages_the_noise():
     assert means == pytest.approx([0.2, 0.2], abs=0.01)
     with pytest.raises(ConfigError, match="disturbance_window_s"):
         NmpcConfig(disturbance_window_s=-0.1)
+
+
+# -- the lead: the planning estimate extrapolated along the estimate's rate ---------------------
+def test_a_lead_of_one_over_omega_cancels_the_ramp_lag():
+    def ramp(t: float) -> np.ndarray:
+        return np.array([0.0, min(0.3, 0.015 * t), 0.0, 0.0])  # 0.015 m/s per s
+
+    d0, w, _ = _fly(ramp, 200)
+    d1, _, e1 = _fly(ramp, 200, disturbance_lead_s=0.5)  # 1 / omega at 2 rad/s
+    lag0 = np.abs(d0[100:190, 1] - w[100:190, 1])
+    lag1 = np.abs(d1[100:190, 1] - w[100:190, 1])
+    assert lag0.min() >= 0.005  # the first-order lag, rate / omega = 0.0075 m/s
+    assert lag1.max() <= 0.002  # led by rate * L: the lag is gone
+    assert e1[-30:].max() <= 0.005
+
+
+def test_the_lead_leaves_a_constant_wind_alone_and_respects_the_bound():
+    d, w, _ = _fly(_const, 200, disturbance_lead_s=0.5)
+    assert np.abs(d[60:, :2] - w[60:, :2]).max() <= 0.002  # no rate, no lead
+    cfg = NmpcConfig(disturbance_lead_s=2.0, disturbance_max_m_s=0.2)
+    est = DisturbanceEstimator.for_config(DeadTime(VEH, 0.0, DT), cfg)
+    x = np.zeros(8)
+    for k in range(40):  # the position runs away at 1 m/s with zero velocity measured
+        x[0] = 0.1 * k
+        out = est.update(x, 0.1 * k)
+        assert np.all(np.abs(out) <= 0.2)
+    assert out[0] == pytest.approx(0.2)
+    est.reset()
+    assert np.all(est.estimate == 0.0) and np.all(est.rate == 0.0)
+
+
+def test_the_autopilot_profile_takes_a_vehicle_files_disturbance_settings(tmp_path):
+    px4 = load_vehicle("px4-sih")
+    assert px4.disturbance_settings == {
+        "disturbance_bandwidth_rad_s": 5.0,
+        "disturbance_lead_s": 0.3,
+    }
+    assert load_vehicle("arducopter-sitl").disturbance_settings == {}
+    prof = weight_profile("autopilot", px4)
+    assert prof["disturbance_bandwidth_rad_s"] == 5.0 and prof["disturbance_lead_s"] == 0.3
+    plain = weight_profile("autopilot", load_vehicle("arducopter-sitl"))
+    assert plain["disturbance_bandwidth_rad_s"] == 3.0 and plain["disturbance_lead_s"] == 0.0
+    assert "disturbance_lead_s" not in weight_profile("paper", px4)  # only the autopilot's
+    # round trip through the file, and a bad value named by its key
+    path = tmp_path / "v.toml"
+    path.write_text(px4.to_toml())
+    assert Vehicle.from_toml(path).disturbance_settings == px4.disturbance_settings
+    path.write_text(px4.to_toml().replace("disturbance_lead_s = 0.3", "disturbance_lead_s = -1"))
+    with pytest.raises(FileFormatError, match="disturbance_lead_s"):
+        Vehicle.from_toml(path)
+
+
+def test_a_scenario_with_the_px4_file_flies_its_settings_unless_it_says_otherwise(tmp_path):
+    from sim.scenario import load_scenario
+
+    sc = load_scenario("circle-arducopter")
+    assert sc.nmpc.disturbance_lead_s == 0.0 and sc.nmpc.disturbance_bandwidth_rad_s == 3.0
+    text = (Path(__file__).parents[1] / "sim" / "scenarios" / "circle-arducopter.toml").read_text()
+    px4 = text.replace('vehicle = "arducopter-sitl"', 'vehicle = "px4-sih"')
+    (tmp_path / "a.toml").write_text(px4)
+    sc = load_scenario(tmp_path / "a.toml")
+    assert sc.nmpc.disturbance_lead_s == 0.3 and sc.nmpc.disturbance_bandwidth_rad_s == 5.0
+    (tmp_path / "b.toml").write_text(px4 + "disturbance_lead_s = 0.1\n")
+    assert load_scenario(tmp_path / "b.toml").nmpc.disturbance_lead_s == 0.1

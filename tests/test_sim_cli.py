@@ -217,7 +217,9 @@ def test_progress_bar_only_on_a_tty() -> None:
         for k in range(1, 11):
             bar(k, 10)
     assert plain.getvalue() == ""
-    assert "100.0%" in tty.getvalue() and tty.getvalue().endswith("\n")
+    # tqdm's bar: the count, the rate, a newline at the end
+    out = tty.getvalue()
+    assert "100%" in out and "10/10" in out and "step/s" in out and out.endswith("\n")
 
 
 def test_quiet_sim_writes_nothing_to_stdout(capsys: pytest.CaptureFixture[str]) -> None:

@@ -128,7 +128,12 @@ def test_px4_hold_from_the_gcs_link_stops_commanding_exit_3(tmp_path):
     # the first heartbeat in HOLD after OFFBOARD (PX4 boots in HOLD too)
     i_hold = next(i for i, mode in modes if i > i_offboard and px4.same_mode(mode, dl.PX4_HOLD))
     after = [m for _, m in msgs[i_hold:] if m.get_srcComponent() == 191]
-    assert not any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in after)
+    # the bridge steers no more: while it checks for heartbeats that contradict the change
+    # (mode_change_confirm_s = 2.5 s, 10 Hz; issue 12 item 2) it sends only zero-velocity
+    # setpoints, which HOLD ignores, then nothing
+    sps = [m for m in after if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert all((m.vx, m.vy, m.vz, m.yaw_rate) == (0, 0, 0, 0) for m in sps)
+    assert len(sps) <= 30
     assert not any(m.get_type() == "COMMAND_LONG" for m in after)
 
 
