@@ -7,7 +7,8 @@ circle flight (about 70 s of wall time with the boot, the climb and the landing)
 
 Measured (circle tail RMSE, one flight each): estimator off 0.19 m; 3 rad/s (the profile's
 own) 0.053-0.077 m over ten flights; 5 rad/s without the lead 0.044-0.080 m; 5 rad/s with the
-0.3 s lead 0.0425, 0.0432, 0.0440, 0.0445, 0.0475 m, and 0.0546 m once with the machine loaded.
+0.3 s lead 0.0425, 0.0429, 0.0432, 0.0440, 0.0445, 0.0475 m, and 0.0546 m once with the machine
+loaded.
 The issue's floor is 0.05 m; the bound here is 0.06 m so that one flight's scatter does not fail
 it (the profile's own 3 rad/s exceeds it in about half its flights).
 """
