@@ -49,9 +49,12 @@ from . import frames
 from .identify_log import (
     LogError,
     Recording,
-    _gaps,
+    _body_velocity,
+    _check_nonempty,
+    _hold_until,
     _interp_gapped,
     _median_interval,
+    _telemetry_period,
 )
 
 Array = NDArray[np.float64]
@@ -139,12 +142,7 @@ def scan(path: str | Path) -> DataFlashRaw:
 
     p = Path(path)
     raw = DataFlashRaw(source=str(p))
-    try:
-        size = p.stat().st_size
-    except OSError as exc:
-        raise LogError(f"{p}: cannot open it ({exc.strerror or exc})") from None
-    if size == 0:
-        raise LogError(f"{p}: the file is empty: not a DataFlash log")
+    _check_nonempty(p, "a DataFlash log")
     with p.open("rb") as fh:
         head = fh.read(3)
     if head[:2] != b"\xa3\x95":
@@ -384,19 +382,7 @@ def recording_from_raw(
             f"{BITMASK_HINT['ATT']}); it holds {_holdings(raw)}"
         )
     max_gap = 0.5
-    psi = _interp_gapped(yaw_t, yaw_enu, t_v, max_gap)
-    body = np.full((t_v.size, 3), np.nan)
-    for i in range(t_v.size):
-        vn, ve, vd = v_ned[i]
-        if math.isfinite(psi[i]):
-            x = frames.state_from_ned(
-                frames.NedTelemetry(
-                    (0.0, 0.0, 0.0), (vn, ve, vd), frames.yaw_enu_to_ned(psi[i]), 0.0
-                )
-            )
-            body[i] = x[4:7]
-        else:
-            body[i, 2] = -vd
+    body = _body_velocity(t_v, v_ned, yaw_t, yaw_enu, max_gap)
     empty = np.zeros(0)
     meas: list[tuple[Array, Array]] = [(t_v, body[:, 0]), (t_v, body[:, 1]), (t_v, body[:, 2])]
     rate = _sorted(raw.rate)
@@ -410,12 +396,7 @@ def recording_from_raw(
             "no RATE message: the yaw rate r is not measured (enable it with "
             f"{BITMASK_HINT['RATE']})"
         )
-    period = _median_interval(t_v)
-    n_gap, longest = _gaps(t_v, max_gap)
-    if n_gap:
-        notes.append(
-            f"{n_gap} telemetry gap(s) longer than {max_gap:g} s (longest {longest:.2f} s)"
-        )
+    period = _telemetry_period(t_v, max_gap, notes)
 
     # --- commands -------------------------------------------------------------------------------
     mode_cuts = sorted({m[0] for m in raw.modes} | {c[0] for c in raw.cuts})
@@ -468,15 +449,7 @@ def recording_from_raw(
             if math.isfinite(sp_period)
             else d.setpoint_timeout_s
         )
-    until = np.minimum(np.append(cmd_t[1:], np.inf), cmd_t + hold_max)
-    cuts = np.array(mode_cuts)
-    if cuts.size:
-        nxt = np.searchsorted(cuts, cmd_t, side="right")
-        has = nxt < cuts.size
-        until[has] = np.minimum(until[has], cuts[np.clip(nxt[has], 0, cuts.size - 1)])
-    n_cgap = int(np.sum(cmd_t[1:] - until[:-1] > 1e-9)) if cmd_t.size > 1 else 0
-    if n_cgap:
-        notes.append(f"{n_cgap} break(s) in the setpoint stream (no setpoint in force)")
+    until = _hold_until(cmd_t, hold_max, np.array(mode_cuts), notes)
 
     valid = valid_intervals(raw, d.flight_mode, notes)
     if not valid and require_valid:
@@ -499,14 +472,15 @@ def recording_from_raw(
         "log_bitmask": raw.params.get("LOG_BITMASK"),
         "message_counts": dict(raw.counts),
     }
-    grid_dt = period if math.isfinite(period) else 0.1
-    return Recording(
-        cmd_t=cmd_t,
-        cmd=cmd,
-        cmd_until=until,
-        meas=meas,
-        valid=valid,
-        grid_dt=round(min(max(grid_dt, 0.0025), 0.2), 6),
+    return Recording.from_log(
+        cmd_t,
+        cmd,
+        until,
+        meas,
+        valid,
+        period_s=period,
+        fallback_dt_s=0.1,
+        min_dt_s=0.0025,
         grid_t0=float(t_v[0]),
         max_gap_s=max_gap,
         source=src,

@@ -130,8 +130,57 @@ class Recording:
     notes: list[str] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
 
+    @classmethod
+    def from_log(
+        cls,
+        cmd_t: Array,
+        cmd: Array,
+        cmd_until: Array,
+        meas: list[tuple[Array, Array]],
+        valid: list[tuple[float, float]] | None,
+        *,
+        period_s: float,
+        fallback_dt_s: float,
+        min_dt_s: float,
+        grid_t0: float | None,
+        max_gap_s: float,
+        source: str,
+        kind: str,
+        notes: list[str],
+        info: dict[str, Any],
+    ) -> Recording:
+        """A log reader's recording; ``grid_dt`` is the telemetry period ``period_s`` (s), or
+        ``fallback_dt_s`` when that is not finite, clamped to [``min_dt_s``, 0.2] s and rounded
+        to 1 us."""
+        dt = period_s if math.isfinite(period_s) else fallback_dt_s
+        return cls(
+            cmd_t=cmd_t,
+            cmd=cmd,
+            cmd_until=cmd_until,
+            meas=meas,
+            valid=valid,
+            grid_dt=round(min(max(dt, min_dt_s), 0.2), 6),
+            grid_t0=grid_t0,
+            max_gap_s=max_gap_s,
+            source=source,
+            kind=kind,
+            notes=notes,
+            info=info,
+        )
+
 
 # -- generic helpers ---------------------------------------------------------------------------
+def _check_nonempty(p: Path, what: str) -> None:
+    """A :class:`LogError` if the file ``p`` cannot be opened or is empty (``what``: the format
+    it should have been, e.g. "a ULog")."""
+    try:
+        size = p.stat().st_size
+    except OSError as exc:
+        raise LogError(f"{p}: cannot open it ({exc.strerror or exc})") from None
+    if size == 0:
+        raise LogError(f"{p}: the file is empty: not {what}")
+
+
 def _median_interval(t: Array) -> float:
     d = np.diff(np.asarray(t, dtype=float))
     d = d[d > 1e-9]
@@ -172,6 +221,55 @@ def _gaps(t: Array, limit: float) -> tuple[int, float]:
     if d.size == 0:
         return 0, 0.0
     return int((d > limit).sum()), float(d.max())
+
+
+def _telemetry_period(t: Array, max_gap_s: float, notes: list[str]) -> float:
+    """The median telemetry period of the sorted times ``t`` (s; NaN if unknown); a note goes
+    to ``notes`` on the gaps longer than ``max_gap_s`` (s)."""
+    period = _median_interval(t)
+    n_gap, longest = _gaps(t, max_gap_s)
+    if n_gap:
+        notes.append(
+            f"{n_gap} telemetry gap(s) longer than {max_gap_s:g} s (longest {longest:.2f} s)"
+        )
+    return period
+
+
+def _body_velocity(
+    t_v: Array, v_ned: Array, yaw_t: Array, yaw_enu: Array, max_gap_s: float
+) -> Array:
+    """Body FLU velocities (u, v, w; m/s) at ``t_v`` from NED velocities ``v_ned`` (m/s) and the
+    ENU heading track (``yaw_t`` s, ``yaw_enu`` rad) interpolated across gaps up to
+    ``max_gap_s``; where the heading is unknown only w (= up) is set, u and v are NaN."""
+    psi = _interp_gapped(yaw_t, yaw_enu, t_v, max_gap_s)
+    body = np.full((t_v.size, 3), np.nan)
+    for i in range(t_v.size):
+        vn, ve, vd = v_ned[i]
+        if math.isfinite(psi[i]):
+            x = frames.state_from_ned(
+                frames.NedTelemetry(
+                    (0.0, 0.0, 0.0), (vn, ve, vd), frames.yaw_enu_to_ned(psi[i]), 0.0
+                )
+            )
+            body[i] = x[4:7]
+        else:
+            body[i, 2] = -vd
+    return body
+
+
+def _hold_until(cmd_t: Array, hold_max_s: float, cuts: Array, notes: list[str]) -> Array:
+    """When each setpoint at the sorted times ``cmd_t`` (s) stops being in force: at the next
+    setpoint, after ``hold_max_s`` (s), or at the next of the sorted mode-change times ``cuts``
+    (s), whichever comes first; a note goes to ``notes`` on the breaks this leaves."""
+    until = np.minimum(np.append(cmd_t[1:], np.inf), cmd_t + hold_max_s)
+    if cuts.size:
+        nxt = np.searchsorted(cuts, cmd_t, side="right")
+        has = nxt < cuts.size
+        until[has] = np.minimum(until[has], cuts[np.clip(nxt[has], 0, cuts.size - 1)])
+    n_cgap = int(np.sum(cmd_t[1:] - until[:-1] > 1e-9)) if cmd_t.size > 1 else 0
+    if n_cgap:
+        notes.append(f"{n_cgap} break(s) in the setpoint stream (no setpoint in force)")
+    return until
 
 
 def _interval_means(
@@ -805,12 +903,7 @@ def read_tlog(
         yaw_enu = np.unwrap(np.array(yaws, dtype=float)[order]) if yaws else np.zeros(0)
         t_ref = t_o
         tel_label = "ODOMETRY"
-    period = _median_interval(t_ref)
-    n_gap, longest = _gaps(t_ref, max_gap)
-    if n_gap:
-        notes.append(
-            f"{n_gap} telemetry gap(s) longer than {max_gap:g} s (longest {longest:.2f} s)"
-        )
+    period = _telemetry_period(t_ref, max_gap, notes)
 
     # --- setpoints --------------------------------------------------------------------------
     def to_vehicle(rows: list[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
@@ -875,17 +968,10 @@ def read_tlog(
     sp_period = _median_interval(cmd_t)
     timeout = d.setpoint_timeout_s if d is not None else 3.0
     hold_max = min(timeout, max(0.3, 3.0 * sp_period)) if math.isfinite(sp_period) else timeout
-    until = np.minimum(np.append(cmd_t[1:], np.inf), cmd_t + hold_max)
     cuts = np.sort(
         clock.to_vehicle(np.array([c[0] for c in raw.mode_cmds if c[1] in (0, sysid)], dtype=float))
     )
-    if cuts.size:
-        nxt = np.searchsorted(cuts, cmd_t, side="right")
-        has = nxt < cuts.size
-        until[has] = np.minimum(until[has], cuts[np.clip(nxt[has], 0, cuts.size - 1)])
-    n_cgap = int(np.sum(cmd_t[1:] - until[:-1] > 1e-9)) if cmd_t.size > 1 else 0
-    if n_cgap:
-        notes.append(f"{n_cgap} break(s) in the setpoint stream (no setpoint in force)")
+    until = _hold_until(cmd_t, hold_max, cuts, notes)
 
     # --- flight mode from the vehicle's heartbeats --------------------------------------------
     hb = [
@@ -937,14 +1023,15 @@ def read_tlog(
         "undecodable_frames": raw.bad,
         "message_counts": dict(raw.counts),
     }
-    grid_dt = period if math.isfinite(period) else 0.02
-    return Recording(
-        cmd_t=cmd_t,
-        cmd=cmd,
-        cmd_until=until,
-        meas=meas,
-        valid=valid,
-        grid_dt=round(min(max(grid_dt, 0.005), 0.2), 6),
+    return Recording.from_log(
+        cmd_t,
+        cmd,
+        until,
+        meas,
+        valid,
+        period_s=period,
+        fallback_dt_s=0.02,
+        min_dt_s=0.005,
         grid_t0=float(np.min(t_ref)) if t_ref.size else None,
         max_gap_s=max_gap,
         source=src,

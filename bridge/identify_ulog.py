@@ -36,7 +36,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import frames
-from .identify_log import LogError, Recording, _gaps, _interp_gapped, _median_interval
+from .identify_log import (
+    LogError,
+    Recording,
+    _body_velocity,
+    _check_nonempty,
+    _hold_until,
+    _interp_gapped,
+    _median_interval,
+    _telemetry_period,
+)
 
 Array = NDArray[np.float64]
 
@@ -115,12 +124,7 @@ def scan(path: str | Path) -> UlogRaw:
     """Read the topics of :data:`TOPICS` with pyulog (one clear error for a damaged file)."""
     pyulog = _pyulog()
     p = Path(path)
-    try:
-        size = p.stat().st_size
-    except OSError as exc:
-        raise LogError(f"{p}: cannot open it ({exc.strerror or exc})") from None
-    if size == 0:
-        raise LogError(f"{p}: the file is empty: not a ULog")
+    _check_nonempty(p, "a ULog")
     with p.open("rb") as fh:
         head = fh.read(7)
     if head != b"ULog\x01\x12\x35":
@@ -257,19 +261,7 @@ def recording_from_raw(
     t_v = t_v[order]
     v_ned = np.column_stack([lp["vx"], lp["vy"], lp["vz"]])[order]
     max_gap = 0.5
-    psi = _interp_gapped(yaw_t, yaw_enu, t_v, max_gap)
-    body = np.full((t_v.size, 3), np.nan)
-    for i in range(t_v.size):
-        vn, ve, vd = v_ned[i]
-        if math.isfinite(psi[i]):
-            x = frames.state_from_ned(
-                frames.NedTelemetry(
-                    (0.0, 0.0, 0.0), (vn, ve, vd), frames.yaw_enu_to_ned(psi[i]), 0.0
-                )
-            )
-            body[i] = x[4:7]
-        else:
-            body[i, 2] = -vd
+    body = _body_velocity(t_v, v_ned, yaw_t, yaw_enu, max_gap)
     meas: list[tuple[Array, Array]] = [(t_v, body[:, 0]), (t_v, body[:, 1]), (t_v, body[:, 2])]
     if raw.has("vehicle_angular_velocity", "xyz[2]"):
         av = raw.topics["vehicle_angular_velocity"]
@@ -280,12 +272,7 @@ def recording_from_raw(
         meas.append((empty, empty))
         r_label = ""
         notes.append("no vehicle_angular_velocity: the yaw rate r is not measured")
-    period = _median_interval(t_v)
-    n_gap, longest = _gaps(t_v, max_gap)
-    if n_gap:
-        notes.append(
-            f"{n_gap} telemetry gap(s) longer than {max_gap:g} s (longest {longest:.2f} s)"
-        )
+    period = _telemetry_period(t_v, max_gap, notes)
 
     # --- commands -------------------------------------------------------------------------------
     if setpoints == "reported":
@@ -398,18 +385,11 @@ def recording_from_raw(
         if math.isfinite(sp_period)
         else OFFBOARD_TIMEOUT_S
     )
-    until = np.minimum(np.append(cmd_t[1:], np.inf), cmd_t + hold_max)
     st = raw.topics.get("vehicle_status")
+    change = np.zeros(0)  # nav_state changes: no setpoint stays in force across one
     if st is not None and "nav_state" in st and st["t"].size > 1:
-        ns = st["nav_state"]
-        change = st["t"][1:][np.diff(ns) != 0]
-        if change.size:
-            nxt = np.searchsorted(change, cmd_t, side="right")
-            has = nxt < change.size
-            until[has] = np.minimum(until[has], change[np.clip(nxt[has], 0, change.size - 1)])
-    n_cgap = int(np.sum(cmd_t[1:] - until[:-1] > 1e-9)) if cmd_t.size > 1 else 0
-    if n_cgap:
-        notes.append(f"{n_cgap} break(s) in the setpoint stream (no setpoint in force)")
+        change = st["t"][1:][np.diff(st["nav_state"]) != 0]
+    until = _hold_until(cmd_t, hold_max, change, notes)
     valid = valid_intervals(raw, notes)
     if not valid and require_valid:
         seen = sorted({nav_state_name(int(n)) for n in raw.col("vehicle_status", "nav_state")})
@@ -430,14 +410,15 @@ def recording_from_raw(
         "offboard_s": float(sum(b - a for a, b in valid)),
         "topic_counts": dict(raw.counts),
     }
-    grid_dt = period if math.isfinite(period) else 0.02
-    return Recording(
-        cmd_t=cmd_t,
-        cmd=cmd,
-        cmd_until=until,
-        meas=meas,
-        valid=valid,
-        grid_dt=round(min(max(grid_dt, 0.004), 0.2), 6),
+    return Recording.from_log(
+        cmd_t,
+        cmd,
+        until,
+        meas,
+        valid,
+        period_s=period,
+        fallback_dt_s=0.02,
+        min_dt_s=0.004,
         grid_t0=float(t_v[0]),
         max_gap_s=max_gap,
         source=src,

@@ -573,40 +573,32 @@ class Link:
     def _plausible(self, msg: Any, mtype: str, now: float) -> bool:
         """Telemetry within physical bounds and on the vehicle's clock (else counted)."""
 
-        def bad(values: Iterable[float], limit: float) -> float | None:
+        def bad(values: Iterable[float], limit: float, what: str) -> str | None:
+            """Why, ``what`` formatted with the first value not finite or beyond ``limit``."""
             for v in values:
                 f = float(v)
                 if not math.isfinite(f) or abs(f) > limit:
-                    return f
+                    return f"{mtype} " + what.format(f)
             return None
 
-        if mtype == "LOCAL_POSITION_NED":
-            v = bad((msg.x, msg.y, msg.z), MAX_POSITION_M)
-            if v is not None:
-                return self._reject(f"LOCAL_POSITION_NED position {v:g} m")
-            v = bad((msg.vx, msg.vy, msg.vz), MAX_SPEED_M_S)
-            if v is not None:
-                return self._reject(f"LOCAL_POSITION_NED velocity {v:g} m/s")
+        if mtype == "LOCAL_POSITION_NED" or mtype == "ODOMETRY":
+            why = bad((msg.x, msg.y, msg.z), MAX_POSITION_M, "position {:g} m") or bad(
+                (msg.vx, msg.vy, msg.vz), MAX_SPEED_M_S, "velocity {:g} m/s"
+            )
+            if why is None and mtype == "ODOMETRY":
+                why = bad(tuple(msg.q) + (msg.yawspeed,), MAX_RATE_RAD_S, "attitude/rate {:g}")
+            if why is not None:
+                return self._reject(why)
+            if mtype == "ODOMETRY":
+                return self._time_plausible(mtype, msg.time_usec * 1e-6, now)
             return self._time_plausible(mtype, msg.time_boot_ms * 1e-3, now)
         if mtype == "ATTITUDE":
-            v = bad((msg.roll, msg.pitch, msg.yaw), MAX_ANGLE_RAD)
-            if v is not None:
-                return self._reject(f"ATTITUDE angle {v:g} rad")
-            v = bad((msg.rollspeed, msg.pitchspeed, msg.yawspeed), MAX_RATE_RAD_S)
-            if v is not None:
-                return self._reject(f"ATTITUDE rate {v:g} rad/s")
+            why = bad((msg.roll, msg.pitch, msg.yaw), MAX_ANGLE_RAD, "angle {:g} rad") or bad(
+                (msg.rollspeed, msg.pitchspeed, msg.yawspeed), MAX_RATE_RAD_S, "rate {:g} rad/s"
+            )
+            if why is not None:
+                return self._reject(why)
             return self._time_plausible(mtype, msg.time_boot_ms * 1e-3, now)
-        if mtype == "ODOMETRY":
-            v = bad((msg.x, msg.y, msg.z), MAX_POSITION_M)
-            if v is not None:
-                return self._reject(f"ODOMETRY position {v:g} m")
-            v = bad((msg.vx, msg.vy, msg.vz), MAX_SPEED_M_S)
-            if v is not None:
-                return self._reject(f"ODOMETRY velocity {v:g} m/s")
-            v = bad(tuple(msg.q) + (msg.yawspeed,), MAX_RATE_RAD_S)
-            if v is not None:
-                return self._reject(f"ODOMETRY attitude/rate {v:g}")
-            return self._time_plausible(mtype, msg.time_usec * 1e-6, now)
         return True
 
     def forget_heartbeat_states(self) -> None:

@@ -93,28 +93,35 @@ def _circle(r: Runs, u_max: float) -> list[ClaimRow]:
     ]
 
 
+def _n2_rows(
+    o2: Metrics | None,
+    w2: Metrics | None,
+    o2_claim: tuple[str, str],
+    w2_claim: tuple[str, str],
+    *,
+    w2_fallbacks: bool = False,
+) -> list[ClaimRow]:
+    """The N = 2 rows, each (id, claim) left out when its run is missing: ``o2_claim``, that
+    the run without the stability constraint diverges, and ``w2_claim``, that the run with it
+    stays stable (its fallback steps shown too with ``w2_fallbacks``)."""
+    out: list[ClaimRow] = []
+    if o2 is not None:
+        out.append(ClaimRow(*o2_claim, _err(o2), bool(o2.get("diverged"))))
+    if w2 is not None:
+        measured = _err(w2) + (f", fallbacks {w2.get('fallback_steps')}" if w2_fallbacks else "")
+        out.append(ClaimRow(*w2_claim, measured, not w2.get("diverged")))
+    return out
+
+
 def _sine_gust(r: Runs, u_max: float) -> list[ClaimRow]:
     n7, w2 = r.get("NMPC N=7"), r.get("NMPC N=2 with stability")
     o2, lb = r.get("NMPC N=2 without stability"), r.get("LBSC")
-    out: list[ClaimRow] = []
-    if o2 is not None:
-        out.append(
-            ClaimRow(
-                "S1",
-                "sine-gust: N = 2 without the stability constraint can diverge",
-                _err(o2),
-                bool(o2.get("diverged")),
-            )
-        )
-    if w2 is not None:
-        out.append(
-            ClaimRow(
-                "S2",
-                "sine-gust: N = 2 with the constraint stays stable",
-                _err(w2),
-                not w2.get("diverged"),
-            )
-        )
+    out = _n2_rows(
+        o2,
+        w2,
+        ("S1", "sine-gust: N = 2 without the stability constraint can diverge"),
+        ("S2", "sine-gust: N = 2 with the constraint stays stable"),
+    )
     if n7 is not None:
         out.append(
             ClaimRow(
@@ -151,26 +158,13 @@ def _sine_gust(r: Runs, u_max: float) -> list[ClaimRow]:
 
 def _unstable(r: Runs, u_max: float) -> list[ClaimRow]:
     o2, w2 = r.get("NMPC N=2 without stability"), r.get("NMPC N=2 with stability")
-    out: list[ClaimRow] = []
-    if o2 is not None:
-        out.append(
-            ClaimRow(
-                "S1'",
-                "badly chosen weights: N = 2 without the constraint diverges",
-                _err(o2),
-                bool(o2.get("diverged")),
-            )
-        )
-    if w2 is not None:
-        out.append(
-            ClaimRow(
-                "S2",
-                "badly chosen weights: N = 2 with the constraint stays stable",
-                _err(w2) + f", fallbacks {w2.get('fallback_steps')}",
-                not w2.get("diverged"),
-            )
-        )
-    return out
+    return _n2_rows(
+        o2,
+        w2,
+        ("S1'", "badly chosen weights: N = 2 without the constraint diverges"),
+        ("S2", "badly chosen weights: N = 2 with the constraint stays stable"),
+        w2_fallbacks=True,
+    )
 
 
 def _gap(r: Runs, u_max: float) -> list[ClaimRow]:

@@ -465,7 +465,9 @@ class LogRecorder:
         self._rows: dict[str, list[Any]] = {name: [] for name, _, _ in COLUMNS}
 
     def __len__(self) -> int:
-        return len(self._rows["t"])
+        """Complete rows: a row whose :meth:`add` was cut short (a signal raised in it) is
+        not counted, nor kept by :meth:`finish`."""
+        return min(len(v) for v in self._rows.values())
 
     def add(
         self,
@@ -520,7 +522,7 @@ class LogRecorder:
         n = len(self)
         arrays: dict[str, Any] = {}
         for name, shape, kind in COLUMNS:
-            vals = self._rows[name]
+            vals = self._rows[name][:n]
             if not vals:
                 arrays[name] = _blank(0, shape, kind)
             elif kind == "s":

@@ -106,3 +106,16 @@ def test_simlog_save_load_roundtrip_and_csv(tmp_path: Path) -> None:
 def test_json_safe_metrics_are_strict_json() -> None:
     m = compute_metrics(synthetic(np.array([0.0, np.inf])))
     json.dumps(json_safe(m), allow_nan=False)
+
+
+def test_a_row_cut_short_by_a_signal_is_dropped_not_a_reshape_error():
+    """A signal raised inside ``add`` (SIGHUP during identify --connect) leaves some columns
+    one value longer than the others: the log keeps the complete rows."""
+    rec = LogRecorder({"name": "cut", "dt_s": 0.1})
+    for k in range(3):
+        rec.add(0.1 * k, np.zeros(8), np.zeros(8), np.zeros(4))
+    rec._rows["t"].append(0.3)  # the fourth add stopped after its first column
+    rec._rows["state"].append(np.zeros(8))
+    assert len(rec) == 3
+    log = rec.finish()
+    assert len(log) == 3 and log.state.shape == (3, 8)
