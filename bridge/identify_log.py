@@ -89,11 +89,9 @@ FRAME_LABELS = {
 UNSUPPORTED_SUFFIXES = {
     ".px4log": "a PX4 onboard log of the old (pre-ULog) format",
 }
-#: onboard logs, read by their own modules (same Recording): suffix -> "module:function"
-ONBOARD_READERS = {
-    ".bin": "bridge.identify_dataflash:read_dataflash",
-    ".ulg": "bridge.identify_ulog:read_ulog",
-}
+#: onboard logs, read by their own modules (bridge.identify_dataflash, bridge.identify_ulog;
+#: same Recording), imported when such a log is read
+ONBOARD_SUFFIXES = (".bin", ".ulg")
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 
 
@@ -1052,6 +1050,8 @@ def read_any(
     :mod:`bridge.identify_dataflash`; ``.ulg`` ULog: :mod:`bridge.identify_ulog`; also when
     misnamed, by their first bytes), otherwise a MAVLink telemetry log."""
     p = Path(path)
+    if p.is_dir():
+        raise LogError(f"{p}: is a directory, not a log file")
     if not p.is_file():
         raise LogError(f"{p}: no such file")
     suffix = p.suffix.lower()
@@ -1067,18 +1067,19 @@ def read_any(
         return read_csv(p)
     with p.open("rb") as fh:
         head = fh.read(8)
-    if suffix not in ONBOARD_READERS:  # a misnamed onboard log: read it for what it is
+    if suffix not in ONBOARD_SUFFIXES:  # a misnamed onboard log: read it for what it is
         if head[:2] == b"\xa3\x95":
             suffix = ".bin"
         elif head[:7] == ULOG_MAGIC:
             suffix = ".ulg"
-    if suffix in ONBOARD_READERS:
-        import importlib
+    if suffix == ".bin":
+        from .identify_dataflash import read_dataflash  # they import this module
 
-        mod, _, fn = ONBOARD_READERS[suffix].partition(":")
-        reader = getattr(importlib.import_module(mod), fn)
-        rec: Recording = reader(p, setpoints=setpoints)
-        return rec
+        return read_dataflash(p, setpoints=setpoints)
+    if suffix == ".ulg":
+        from .identify_ulog import read_ulog
+
+        return read_ulog(p, setpoints=setpoints)
     return read_tlog(p, target_system=target_system, telemetry=telemetry, setpoints=setpoints)
 
 

@@ -180,16 +180,21 @@ class Vehicle:
         return cls(description="DJI M100, diagonal of a public velocity-command identification")
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], source: str = "<vehicle>") -> Vehicle:
-        """Build from a ``[vehicle]`` table; unknown keys raise :class:`FileFormatError`."""
-        check_keys(table, _VEHICLE_KEYS, "vehicle", source)
+    def from_mapping(
+        cls, table: Mapping[str, Any], source: str = "<vehicle>", where: str = "vehicle"
+    ) -> Vehicle:
+        """Build from a ``[vehicle]`` table; unknown keys raise :class:`FileFormatError`.
+
+        ``where``: the table's name in messages (``plant.vehicle`` for a scenario's inline
+        table)."""
+        check_keys(table, _VEHICLE_KEYS, where, source)
         kwargs: dict[str, Any] = dict(table)
         try:
             return cls(**kwargs)
         except ConfigError as exc:
-            raise FileFormatError(source, f"[vehicle] {exc}") from None
+            raise FileFormatError(source, f"[{where}] {exc}") from None
         except TypeError as exc:
-            raise FileFormatError(source, f"[vehicle] wrong type: {exc}") from None
+            raise FileFormatError(source, f"[{where}] wrong type: {exc}") from None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Vehicle:

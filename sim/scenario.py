@@ -253,7 +253,7 @@ def _bool(value: Any, where: str) -> bool:
 
 def _vehicle(spec: Any, where: str, base: Path | None, source: str) -> Vehicle:
     if isinstance(spec, Mapping):
-        return Vehicle.from_mapping(spec, source)
+        return Vehicle.from_mapping(spec, source, where)
     if not isinstance(spec, str) or not spec:
         raise ConfigError(
             _where(where), spec, "give a vehicle name (m100), a vehicle TOML path or a table"

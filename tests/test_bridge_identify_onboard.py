@@ -426,3 +426,13 @@ def test_plot_of_a_damaged_onboard_log_is_one_line(tmp_path, capsys):
 def test_reader_errors_are_log_errors():
     with pytest.raises(LogError, match="no such file"):
         read_any(DATA / "missing.ulg")
+
+
+@pytest.mark.parametrize("name", ["flight.bin", "flight.ulg", "flight.tlog"])
+def test_a_directory_given_as_the_log_is_named_so(tmp_path, capsys, name):
+    d = tmp_path / name
+    d.mkdir()
+    with pytest.raises(LogError, match="is a directory"):
+        read_any(d)
+    assert rti_main(["identify", "--log", str(d)]) == 2
+    assert "is a directory" in capsys.readouterr().err

@@ -397,3 +397,17 @@ def test_help_has_no_rest_markup_and_descriptions_are_wrapped(
         assert max(len(ln) for ln in desc.splitlines()) <= 100, (cmd, desc)
     assert main(["-V"]) == 0
     assert capsys.readouterr().out.startswith("rti-nmpc ")
+
+
+@pytest.mark.parametrize("table", ["plant", "controller"])
+def test_an_inline_vehicle_table_is_named_with_its_prefix(tmp_path: Path, table: str) -> None:
+    from rti_nmpc.errors import FileFormatError
+
+    text = (Path(__file__).parents[1] / "sim" / "scenarios" / "circle.toml").read_text()
+    text += f'\n[{table}.vehicle]\nname = "x"\ngain = [1.0, 1.0, -1.0, 1.0]\n'
+    text += "tau_s = [0.5, 0.5, 0.5, 0.5]\n"
+    text = text.replace('vehicle = "m100"\n', "", 2)
+    p = tmp_path / "inline.toml"
+    p.write_text(text)
+    with pytest.raises(FileFormatError, match=rf"\[{table}\.vehicle\] gain\[w\]"):
+        load_scenario(p)
