@@ -348,18 +348,17 @@ class NmpcConfig:
             object.__setattr__(self, "dead_time", v)
         if self.disturbance not in ("off", "velocity", "model"):
             raise ConfigError("disturbance", self.disturbance, "use 'off', 'velocity' or 'model'")
-        object.__setattr__(
-            self,
-            "disturbance_bandwidth_rad_s",
-            _positive("disturbance_bandwidth_rad_s", self.disturbance_bandwidth_rad_s),
-        )
-        if self.disturbance_bandwidth_rad_s > 0.5 * math.pi / self.dt_s:
-            raise ConfigError(
-                "disturbance_bandwidth_rad_s",
-                self.disturbance_bandwidth_rad_s,
-                f"must be at most a quarter of the sampling rate, pi / (2 dt_s) = "
-                f"{0.5 * math.pi / self.dt_s:.3g} rad/s",
-            )
+        nyquist_4 = 0.5 * math.pi / self.dt_s  # a quarter of the sampling rate, rad/s
+        for name in ("disturbance_bandwidth_rad_s", "disturbance_rate_bandwidth_rad_s"):
+            bw = _positive(name, getattr(self, name))
+            if bw > nyquist_4:
+                raise ConfigError(
+                    name,
+                    bw,
+                    f"must be at most a quarter of the sampling rate, pi / (2 dt_s) = "
+                    f"{nyquist_4:.3g} rad/s",
+                )
+            object.__setattr__(self, name, bw)
         object.__setattr__(
             self, "disturbance_max_m_s", _positive("disturbance_max_m_s", self.disturbance_max_m_s)
         )
@@ -371,16 +370,6 @@ class NmpcConfig:
         if lead > 2.0:
             raise ConfigError("disturbance_lead_s", lead, "a lead over 2 s is not supported")
         object.__setattr__(self, "disturbance_lead_s", lead)
-        name = "disturbance_rate_bandwidth_rad_s"
-        rate_bw = _positive(name, self.disturbance_rate_bandwidth_rad_s)
-        if rate_bw > 0.5 * math.pi / self.dt_s:
-            raise ConfigError(
-                name,
-                rate_bw,
-                f"must be at most a quarter of the sampling rate, pi / (2 dt_s) = "
-                f"{0.5 * math.pi / self.dt_s:.3g} rad/s",
-            )
-        object.__setattr__(self, name, rate_bw)
         for name in (
             "measurement_max_position_m",
             "measurement_max_yaw_rad",

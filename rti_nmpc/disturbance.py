@@ -34,8 +34,9 @@ Measurement noise of standard deviation ``sigma`` (position) enters ``d`` as abo
 (``disturbance_window_s``: the kinematic error taken over a baseline of M samples instead of
 one, ``e / (t_k - t_{k-M})``, scatters about ``sqrt(M)`` times less and lags by half the
 baseline). Default 2 rad/s: the ``lemniscate`` scenario's noise (5 mm, 1 cm/s) raises the mean
-``|u_k - u_(k-1)|`` by 13 % (floor: 20 %); the ``autopilot`` profile uses 5 rad/s with a
-lead of 0.3 s (rti_nmpc.config.WEIGHT_PROFILES says why).
+``|u_k - u_(k-1)|`` by 13 % (floor: 20 %); the ``autopilot`` profile uses 3 rad/s, or what
+the vehicle file gives (``px4-sih``: 5 rad/s with a lead of 0.3 s; rti_nmpc.config.
+WEIGHT_PROFILES and :func:`rti_nmpc.config.weight_profile` say why).
 
 The lead (``disturbance_lead_s`` ``L`` > 0; 0, the default, is off): a disturbance that
 wanders (PX4 SIH's position estimate against its velocity: periods of 2-10 s) is followed by
@@ -369,7 +370,6 @@ class DisturbanceEstimator:
             self._t_prev = t
             return
         self._restart(x, t)  # no previous measurement or a gap: restart the history here
-        return
 
     def _restart(self, x: Array, t: float) -> None:
         """Start the prediction history at the measurement ``x`` at ``t`` (``d`` kept)."""

@@ -70,6 +70,20 @@ def _four_delays(value: object) -> tuple[float, float, float, float]:
     return (vals[0], vals[1], vals[2], vals[3])
 
 
+def _optional_number(name: str, value: object, hi: float, zero_ok: bool = False) -> float | None:
+    """``value`` as a float in ``(0, hi]`` (``[0, hi]`` with ``zero_ok``), or None."""
+    if value is None:
+        return None
+    lo = "[0" if zero_ok else "(0"
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not (0.0 <= value <= hi and (zero_ok or value > 0.0))
+    ):
+        raise ConfigError(name, value, f"give a number in {lo}, {hi:g}] (or leave it out)")
+    return float(value)
+
+
 @dataclass(frozen=True)
 class Vehicle:
     """First-order velocity-command model of a multirotor (SPEC section 1).
@@ -109,26 +123,16 @@ class Vehicle:
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError("name", self.name, "give a non-empty string")
         object.__setattr__(self, "delay_s", _four_delays(self.delay_s))
-        for key, lo, hi in (
-            ("disturbance_bandwidth_rad_s", 0.0, 15.0),
-            ("disturbance_lead_s", 0.0, 2.0),
-        ):
-            v = getattr(self, key)
-            if v is None:
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ConfigError(key, v, "give a number (or leave it out)")
-            if not (
-                math.isfinite(v) and (lo < v if key.endswith("rad_s") else lo <= v) and v <= hi
-            ):
-                raise ConfigError(
-                    key,
-                    v,
-                    f"must be a number in ({lo:g}, {hi:g}]"
-                    if key.endswith("rad_s")
-                    else f"must be a number of seconds in [{lo:g}, {hi:g}]",
-                )
-            object.__setattr__(self, key, float(v))
+        object.__setattr__(
+            self,
+            "disturbance_bandwidth_rad_s",
+            _optional_number("disturbance_bandwidth_rad_s", self.disturbance_bandwidth_rad_s, 15.0),
+        )
+        object.__setattr__(
+            self,
+            "disturbance_lead_s",
+            _optional_number("disturbance_lead_s", self.disturbance_lead_s, 2.0, zero_ok=True),
+        )
 
     @property
     def disturbance_settings(self) -> dict[str, float]:

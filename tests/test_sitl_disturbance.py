@@ -1,8 +1,9 @@
 """Offset-free tracking on PX4 SITL (SIH, real time; marker ``sitl``; issue 10).
 
 PX4 SIH's position estimate wanders against its velocity (``dp/dt - R v_b`` scatters by
-0.1-0.2 m/s with periods of 2-10 s); with the identified file (``px4-sih``) and the autopilot
-profile (5 rad/s, the estimate led by 0.3 s along its rate), the controller follows it. One 40 s
+0.1-0.2 m/s with periods of 2-10 s); with the identified file (``px4-sih``), whose disturbance
+settings the autopilot profile takes (5 rad/s, the estimate led by 0.3 s along its rate), the
+controller follows it. One 40 s
 circle flight (about 70 s of wall time with the boot, the climb and the landing).
 
 Measured (circle tail RMSE, one flight each): estimator off 0.19 m; 3 rad/s (the profile's
