@@ -20,8 +20,8 @@ import math
 import numpy as np
 
 from rti_nmpc import DeadTime, NmpcConfig, Reference, RtiController, load_vehicle
-from rti_nmpc.benchmark import stats_ms
 from rti_nmpc.paths import Circle
+from rti_nmpc.profiling import stats_ms
 
 
 def one_run(horizon: int, steps: int, delay_s: float) -> tuple[dict, dict, float]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from rti_nmpc.benchmark import run_timing
+from rti_nmpc.profiling import run_timing
 
 
 def main() -> None:

@@ -3,12 +3,13 @@
 Modules: :mod:`bridge.frames` (every frame conversion, pure), :mod:`bridge.setpoint`
 (SET_POSITION_TARGET_LOCAL_NED type_mask and fields), :mod:`bridge.dialect` (ArduPilot and
 PX4 modes and rules), :mod:`bridge.mavlink_io` (the link: heartbeat, filtering, signing,
-streams, commands, .tlog), :mod:`bridge.runner` (the flight), :mod:`bridge.stub` (the
+streams, commands, .tlog), :mod:`bridge.flight` (the flight), :mod:`bridge.stub` (the
 SITL-like plant stub, a test double of an autopilot), :mod:`bridge.cli` (``fly``/``plant``),
-:mod:`bridge.identify` (first-order fit of K, tau, delay per axis), :mod:`bridge.identify_log`
-(reading .tlog/.npz/.csv logs), :mod:`bridge.identify_cli` (``identify``), :mod:`bridge.excite`
-(the bounded step-test flight), :mod:`bridge.testing` (the stub and
-a flight in one process, for tests), :mod:`bridge._simapi` (the one place that imports ``sim``).
+:mod:`bridge.testing` (the stub and a flight in one process, for tests),
+:mod:`bridge._simapi` (the one place that imports ``sim``).
+
+Identification (fits, log readers, the excitation flight) is the package ``identify``,
+which builds on this one.
 
 Importing the package does not import pymavlink; the modules that talk MAVLink do.
 """

@@ -10,14 +10,14 @@ from __future__ import annotations
 from typing import Any
 
 try:
-    from sim.cli import dead_time_arg
+    from sim.cliargs import dead_time_arg, nonneg_float, positive_float
     from sim.compare import markdown_table, traversal_time, variants_for
     from sim.log import COLUMNS as LOG_COLUMNS
     from sim.log import LogRecorder, SimLog
     from sim.metrics import compute_metrics, json_safe
     from sim.plant import Gust, Plant, PlantConfig
-    from sim.runner import make_controller, run
     from sim.scenario import Scenario, builtin_scenarios, load_scenario
+    from sim.simulation import make_controller, run
     from sim.textfmt import (
         HelpFormatter,
         check_output_dir,
@@ -50,8 +50,10 @@ __all__ = [
     "load_scenario",
     "make_controller",
     "markdown_table",
+    "nonneg_float",
     "num",
     "offline_run",
+    "positive_float",
     "traversal_time",
     "variants_for",
 ]

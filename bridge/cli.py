@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import math
 import sys
 from dataclasses import replace
 from typing import Any
@@ -20,7 +19,9 @@ from ._simapi import (
     check_output_file,
     converged_text,
     dead_time_arg,
+    nonneg_float,
     num,
+    positive_float,
 )
 
 EXIT_CODES = """exit codes:
@@ -39,28 +40,6 @@ EXIT_CODES = """exit codes:
   8    two sources claim to be the vehicle (heartbeats from one system/component disagree
        about mode/armed): held, then the --on-exit action; use MAVLink 2 signing
 """
-
-
-def _positive(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: give a number > 0") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: give a number > 0")
-    return v
-
-
-def _nonneg(text: str) -> float:
-    """argparse type: a finite number >= 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: give a number >= 0") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: give a number >= 0")
-    return v
 
 
 def _fence_spec(text: str) -> str:
@@ -87,7 +66,7 @@ def add_link_arguments(group: Any, *, stale_help: str | None = None) -> None:
     )
     group.add_argument(
         "--telemetry-hz",
-        type=_positive,
+        type=positive_float,
         default=50.0,
         metavar="HZ",
         help="requested telemetry rate (default 50)",
@@ -95,7 +74,7 @@ def add_link_arguments(group: Any, *, stale_help: str | None = None) -> None:
     group.add_argument(
         "--stale",
         dest="stale_s",
-        type=_positive,
+        type=positive_float,
         default=0.25,
         metavar="S",
         help=stale_help,
@@ -103,28 +82,28 @@ def add_link_arguments(group: Any, *, stale_help: str | None = None) -> None:
     group.add_argument(
         "--link-lost",
         dest="link_lost_s",
-        type=_positive,
+        type=positive_float,
         default=5.0,
         metavar="S",
         help="no telemetry for this long (vehicle s) -> give up: hold, exit action, exit 4",
     )
     group.add_argument(
         "--heartbeat-timeout",
-        type=_positive,
+        type=positive_float,
         default=10.0,
         metavar="S",
         help="wait at most this long (wall s) for the vehicle's heartbeat (default 10)",
     )
     group.add_argument(
         "--ready-timeout",
-        type=_positive,
+        type=positive_float,
         default=90.0,
         metavar="S",
         help="wait at most this long (vehicle s) for the EKF / arming (default 90)",
     )
     group.add_argument(
         "--takeoff-timeout",
-        type=_positive,
+        type=positive_float,
         default=40.0,
         metavar="S",
         help="wait at most this long (vehicle s) for the take-off altitude (default 40)",
@@ -196,7 +175,7 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--takeoff-alt",
-        type=_positive,
+        type=positive_float,
         default=None,
         metavar="M",
         help="take-off altitude above home, m "
@@ -204,7 +183,7 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--duration",
-        type=_positive,
+        type=positive_float,
         default=None,
         metavar="S",
         help="controlled flight time, vehicle seconds (default: the scenario's)",
@@ -264,7 +243,7 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--hold",
         dest="hold_s",
-        type=_nonneg,
+        type=nonneg_float,
         default=1.0,
         metavar="S",
         help="zero-velocity hold before the exit action, s (default 1)",
@@ -272,7 +251,7 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--land-timeout",
         dest="land_timeout_s",
-        type=_nonneg,
+        type=nonneg_float,
         default=60.0,
         metavar="S",
         help="after LAND: wait at most this long (vehicle s) for touchdown and disarm and report "
@@ -364,7 +343,7 @@ def _run_fly_compare(opts: Any, set_name: str | None) -> int:
 def run_fly(args: argparse.Namespace) -> int:
     from rti_nmpc import RtiNmpcError
 
-    from .runner import Flight, FlyOptions
+    from .flight import Flight, FlyOptions
 
     opts = FlyOptions(
         connect=args.connect,
@@ -457,7 +436,7 @@ def add_plant_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--gain-error",
-        type=_positive,
+        type=positive_float,
         default=None,
         metavar="E",
         help="factor on every gain K (1.3 = the paper's 30 %%)",
@@ -472,14 +451,14 @@ def add_plant_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--noise",
-        type=_nonneg,
+        type=nonneg_float,
         default=None,
         metavar="STD",
         help="measurement noise std (every state)",
     )
     p.add_argument(
         "--delay",
-        type=_nonneg,
+        type=nonneg_float,
         default=None,
         metavar="S",
         help="response delay (dead time) of the plant, s, every axis (default: the scenario's, "
@@ -488,17 +467,21 @@ def add_plant_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, metavar="K", help="noise seed")
     p.add_argument(
         "--speedup",
-        type=_positive,
+        type=positive_float,
         default=1.0,
         metavar="X",
         help="simulated s per wall s (default 1)",
     )
     p.add_argument(
-        "--physics-dt", type=_positive, default=0.01, metavar="S", help="tick, s (default 0.01)"
+        "--physics-dt",
+        type=positive_float,
+        default=0.01,
+        metavar="S",
+        help="tick, s (default 0.01)",
     )
     p.add_argument(
         "--ready-after",
-        type=_nonneg,
+        type=nonneg_float,
         default=2.0,
         metavar="S",
         help="simulated time until the position estimate is ready (default 2)",
@@ -517,13 +500,17 @@ def add_plant_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--status-period",
-        type=_nonneg,
+        type=nonneg_float,
         default=1.0,
         metavar="S",
         help="wall seconds between status lines (0: none; default 1)",
     )
     p.add_argument(
-        "--duration", type=_positive, default=None, metavar="S", help="stop after S wall seconds"
+        "--duration",
+        type=positive_float,
+        default=None,
+        metavar="S",
+        help="stop after S wall seconds",
     )
     p.set_defaults(func=run_plant)
     return p

@@ -3,7 +3,7 @@ per variant, with the table ``rti-nmpc compare`` prints offline (the paper's cla
 autopilot: NMPC vs LBSC on the circle, the gap with and without the obstacle cost).
 
 Each variant is a complete flight (arm, take off, fly, hold, the exit action, touchdown and
-disarm) through :class:`bridge.runner.Flight`, one after the other on the same link. The
+disarm) through :class:`bridge.flight.Flight`, one after the other on the same link. The
 series stops at the first flight that does not end with exit 0 (a vehicle in trouble is not
 sent up again) and returns that exit code.
 """
@@ -23,7 +23,7 @@ from ._simapi import (
     traversal_time,
     variants_for,
 )
-from .runner import EXIT_OK, Flight, FlightResult, FlyOptions
+from .flight import EXIT_OK, Flight, FlightResult, FlyOptions
 from .signals import ending_signals
 
 

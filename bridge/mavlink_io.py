@@ -28,7 +28,6 @@ import contextlib
 import hashlib
 import math
 import os
-import select
 import socket
 import struct
 import time
@@ -39,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from . import dialect as dl
+from .clock import WALL_CLOCK, Clock
 
 
 class BridgeError(RuntimeError):
@@ -387,7 +387,7 @@ class Link:
         tlog: str | Path | None = None,
         heartbeat_period_s: float = 1.0,
         baud: int = 115200,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock = WALL_CLOCK,
         reconnect_period_s: float = 1.0,
         connect_timeout_s: float = 0.2,
     ) -> None:
@@ -422,7 +422,8 @@ class Link:
         self.signing = signing_key is not None
         self.tlog = Tlog(tlog) if tlog else None
         self.heartbeat_period_s = heartbeat_period_s
-        self._clock = clock
+        self.clock = clock
+        self._clock = clock.monotonic
         self._last_hb = -1e9
         self.idle_hook: Callable[[], None] | None = None
         self.listeners: list[Callable[[Any], None]] = []
@@ -700,13 +701,7 @@ class Link:
         self.service()
         fd = self._fd() if self.down is None else None  # a closed socket is always readable
         timeout_s = max(0.0, timeout_s)
-        if fd is not None:
-            try:
-                select.select([fd], [], [], timeout_s)
-            except (OSError, ValueError):
-                time.sleep(min(timeout_s, 0.01))
-        else:
-            time.sleep(min(timeout_s, 0.005))
+        self.clock.wait_readable(fd, timeout_s)
         return self._read_available(self._clock())
 
     def wait_for(

@@ -1,6 +1,6 @@
 """In-process harness: the plant stub in a thread and a flight against it, over loopback.
 
-Used by the tests (``tests/test_bridge_*.py``) and handy for experiments::
+Used by the tests (``tests/bridge/test_bridge_*.py``) and handy for experiments::
 
     from bridge.testing import fly_against_stub
     result, stub = fly_against_stub("px4", "circle", duration_s=10, speedup=10)
@@ -22,7 +22,7 @@ from dataclasses import replace
 from typing import Any
 
 from ._simapi import Scenario, load_scenario
-from .runner import Flight, FlightResult, FlyOptions
+from .flight import Flight, FlightResult, FlyOptions
 from .stub import PlantStub, StubConfig
 
 LOOPBACK = "127.0.0.1"

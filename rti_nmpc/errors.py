@@ -39,3 +39,7 @@ class PathError(RtiNmpcError, ValueError):
 
 class MeasurementError(RtiNmpcError, ValueError):
     """A state vector passed to a helper (not the hot path) has the wrong shape or is non-finite."""
+
+
+class UsageError(RtiNmpcError, ValueError):
+    """A command-line or input problem, reported by the front door as one line and exit 2."""

@@ -19,7 +19,7 @@ nothing: not the guess or the solver's warm start, not the disturbance estimate 
 updated nor reset), not the dead-time history (the zero command returned is recorded as sent
 when ``t`` is valid, since that is what the caller sends). The next valid measurement is then
 solved, with these guards against a guess or a solver state left unusable by earlier steps
-(RTI and SQP, :mod:`rti_nmpc.ocp`):
+(RTI and SQP, :mod:`rti_nmpc.shooting`):
 
 * the first valid measurement after a rejected one is solved from a cold start (the kept guess
   planned commands that the hold replaced: warm-starting from it, shifted over the rejected

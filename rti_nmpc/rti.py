@@ -18,9 +18,9 @@ from numpy.typing import NDArray
 from . import kernels
 from .errors import MeasurementError
 from .measurement import as_state, measurement_problem, time_ok
-from .ocp import ShootingController, SolveOutcome, out_iterations, retry_cold
 from .qp import INF
 from .result import Fallback, StabilityInfo, Status, StepResult, Timing, status_from_osqp
+from .shooting import ShootingController, SolveOutcome, out_iterations, retry_cold
 
 Array = NDArray[np.float64]
 

@@ -18,9 +18,9 @@ from numpy.typing import NDArray
 from .config import NmpcConfig, OsqpSettings
 from .measurement import as_state
 from .model import rk4
-from .ocp import ShootingController, SolveOutcome, retry_cold
 from .reference import Reference, ReferenceSamples
 from .result import Fallback, StepResult
+from .shooting import ShootingController, SolveOutcome, retry_cold
 from .vehicle import Vehicle
 
 Array = NDArray[np.float64]

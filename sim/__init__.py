@@ -13,7 +13,6 @@ Reproduces the paper's Appendix F scenarios (SPEC section 6)::
 from .log import LogRecorder, SimLog
 from .metrics import compute_metrics
 from .plant import Gust, Plant, PlantConfig
-from .runner import make_controller, make_plant, run
 from .scenario import (
     Scenario,
     builtin_scenarios,
@@ -21,6 +20,7 @@ from .scenario import (
     loads_scenario,
     scenario_from_mapping,
 )
+from .simulation import make_controller, make_plant, run
 
 __version__ = "0.1.0"
 

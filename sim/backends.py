@@ -94,7 +94,7 @@ class BackendStats:
 
 
 class BackendComparison:
-    """``on_step`` hook for :func:`rti_nmpc.benchmark.run_timing` that re-solves each QP."""
+    """``on_step`` hook for :func:`rti_nmpc.profiling.run_timing` that re-solves each QP."""
 
     def __init__(self, backends: list[str]) -> None:
         self.stats = {b: BackendStats(b) for b in backends}

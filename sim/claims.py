@@ -2,7 +2,7 @@
 comparison set's metrics: the table ``rti-nmpc compare`` prints.
 
 Each claim is evaluated from the metrics of the runs of one comparison set
-(:mod:`sim.compare`), with the same thresholds as ``tests/test_sim_claims.py``; a claim
+(:mod:`sim.compare`), with the same thresholds as ``tests/sim/test_sim_claims.py``; a claim
 whose runs are missing from the set (another ``--set``) is left out. A shortened run
 (``--duration``) may make a claim fail: the table then says "no", with the figures.
 """

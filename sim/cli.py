@@ -3,7 +3,7 @@
     rti-nmpc sim SCENARIO [overrides] [--out DIR] [--json PATH] [--plot] [--format png|svg|pdf]
     rti-nmpc compare SCENARIO [--out DIR] [--format png|svg|pdf] [--set NAME] [--duration S]
     rti-nmpc plot LOG.npz [LOG.npz ...] [--out DIR] [--format ...]
-    rti-nmpc plot FLIGHT.tlog|.bin|.ulg [--vehicle FILE]   (the flight review: bridge.review)
+    rti-nmpc plot FLIGHT.tlog|.bin|.ulg [--vehicle FILE]   (the flight review: identify.review)
     rti-nmpc scenarios
 
 SCENARIO is a built-in name (``rti-nmpc scenarios`` lists them) or a path to a TOML file.
@@ -30,8 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from rti_nmpc.errors import RtiNmpcError
-
-PROG = "rti-nmpc"
+from sim.cliargs import PROG, UsageError, dead_time_arg
 
 #: subcommand -> ("module:function", one-line help); imported lazily.
 EXTERNAL: dict[str, tuple[str, str]] = {
@@ -41,7 +40,7 @@ EXTERNAL: dict[str, tuple[str, str]] = {
     ),
     "plant": ("bridge.cli:add_plant_parser", "run the MAVLink plant stub (needs pymavlink)"),
     "identify": (
-        "bridge.identify_cli:add_parser",
+        "identify.cli:add_parser",
         "identify K, tau and delay per axis from a flight log or a step-test flight",
     ),
     "profile": ("sim.profile:add_parser", "profile the controller's step time"),
@@ -52,10 +51,6 @@ EXTERNAL: dict[str, tuple[str, str]] = {
 }
 
 Handler = Callable[[argparse.Namespace], int]
-
-
-class UsageError(Exception):
-    """A command-line problem reported as one line and exit code 2."""
 
 
 def _one_line(msg: object) -> str:
@@ -124,19 +119,6 @@ def _add_overrides(p: argparse.ArgumentParser) -> None:
         help="set any scenario key before the file is checked (repeatable), e.g. "
         "plant.gain_error[1]=1.5, plant.gusts[*].v_max_m_s=0.3, controller.kind=lbsc",
     )
-
-
-def dead_time_arg(text: str) -> float | str:
-    """argparse type of ``--dead-time``: auto, off or seconds >= 0."""
-    if text in ("auto", "off"):
-        return text
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: use auto, off or seconds >= 0") from None
-    if not (v >= 0 and v <= 5):
-        raise argparse.ArgumentTypeError(f"{text!r}: use auto, off or seconds in [0, 5]")
-    return v
 
 
 #: override option -> (attribute, check): "pos" finite > 0, "nonneg" finite >= 0, "int1" >= 1
@@ -255,7 +237,7 @@ def _summary(m: dict[str, Any]) -> str:
 
 def _cmd_sim(args: argparse.Namespace) -> int:
     from .metrics import compute_metrics, json_safe
-    from .runner import ProgressBar, run
+    from .simulation import ProgressBar, run
     from .textfmt import check_output_dir, check_output_file, write_text
 
     sc = _load(args)
@@ -376,7 +358,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 FLIGHT_LOG_SUFFIXES = (".tlog", ".bin", ".ulg")
 #: ``plot`` of a flight log (.tlog/.bin/.ulg, or --review/--vehicle): the flight review,
 #: ``function(args) -> int``, imported lazily like :data:`EXTERNAL` (sim never imports bridge)
-FLIGHT_REVIEW = "bridge.review:plot_command"
+FLIGHT_REVIEW = "identify.review:plot_command"
 
 
 def _external_function(target: str, what: str) -> Handler:

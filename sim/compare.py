@@ -19,8 +19,8 @@ from typing import Any
 from .claims import ClaimRow, claims_for, claims_markdown
 from .log import SimLog
 from .metrics import compute_metrics, json_safe
-from .runner import ProgressBar, run
 from .scenario import Scenario
+from .simulation import ProgressBar, run
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from rti_nmpc import kernels
-from rti_nmpc.benchmark import TimingRun, run_timing
+from rti_nmpc.profiling import TimingRun, run_timing
 
 from .textfmt import HelpFormatter, check_output_file
 

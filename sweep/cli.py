@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sim.cli import PROG, UsageError
+from sim.cliargs import PROG, UsageError
 from sim.overrides import parse_assignment
 
 from .spec import Sweep, builtin_studies, load_sweep

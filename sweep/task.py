@@ -1,7 +1,7 @@
 """What a worker runs: rows of a sweep, each the same closed loop as ``rti-nmpc sim``.
 
 A row is the base scenario file with the row's keys set, through the strict loader
-(:func:`sim.overrides.scenario_with_keys`), simulated by :func:`sim.runner.run` and measured by
+(:func:`sim.overrides.scenario_with_keys`), simulated by :func:`sim.simulation.run` and measured by
 :func:`sim.metrics.compute_metrics`. A row that raises is recorded (``status = "error"`` and the
 error's text); the batch goes on. This module imports no Dask: the engine ships its functions.
 """
@@ -15,7 +15,7 @@ from typing import Any
 
 from rti_nmpc.errors import RtiNmpcError
 from sim.metrics import compute_metrics, max_error_in_wind_m
-from sim.runner import run
+from sim.simulation import run
 
 from .spec import BaseScenario
 

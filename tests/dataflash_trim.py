@@ -7,7 +7,7 @@ the original. The format records (FMT, FMTU, UNIT, MULT) are always kept.
     python tests/dataflash_trim.py IN.BIN OUT.bin          # the identification's messages
 
 ``tests/data/arducopter-sitl-identify.bin`` was made this way from the log the ArduCopter SITL
-wrote during ``rti-nmpc identify --connect`` (see ``tests/test_bridge_identify_onboard.py``).
+wrote during ``rti-nmpc identify --connect`` (see ``tests/identify/test_identify_onboard.py``).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import sys
 from collections.abc import Collection
 from pathlib import Path
 
-#: what bridge.identify_dataflash and bridge.review read
+#: what identify.dataflash and identify.review read
 IDENTIFY_TYPES = (
     "PARM",
     "MSG",
