@@ -25,6 +25,8 @@ class Status(enum.Enum):
     INVALID_MEASUREMENT = "invalid_measurement"
     NOT_SOLVED = "not_solved"
     LBSC = "lbsc"
+    #: the bridge held zero velocity because the telemetry was stale (no controller step)
+    TELEMETRY_STALE = "telemetry_stale"
 
     @property
     def ok(self) -> bool:
@@ -46,6 +48,8 @@ class Fallback(enum.Enum):
     NON_FINITE_SOLUTION = "non_finite_solution"
     INVALID_MEASUREMENT = "invalid_measurement"
     STABILITY_ROW_INFEASIBLE = "stability_row_infeasible"
+    #: the bridge flew LBSC: the controller raised or returned a non-finite command
+    BRIDGE_LBSC = "bridge_lbsc"
 
 
 _OSQP_STATUS = {
