@@ -2,9 +2,13 @@
 
 Modules: :mod:`bridge.frames` (every frame conversion, pure), :mod:`bridge.setpoint`
 (SET_POSITION_TARGET_LOCAL_NED type_mask and fields), :mod:`bridge.dialect` (ArduPilot and
-PX4 modes and rules), :mod:`bridge.mavlink_io` (the link: heartbeat, filtering, signing,
-streams, commands, .tlog), :mod:`bridge.flight` (the flight), :mod:`bridge.stub` (the
-SITL-like plant stub, a test double of an autopilot), :mod:`bridge.cli` (``fly``/``plant``),
+PX4 modes and rules; :mod:`bridge.mavdefs` the MAVLink values), :mod:`bridge.mavlink_io` (the
+link: heartbeat, filtering, signing, streams, commands, .tlog), :mod:`bridge.flight` (the
+flight, in pieces: :mod:`bridge.session` the connected vehicle, :mod:`bridge.procedures` each
+autopilot's set-up and take-off, :mod:`bridge.control_loop`, :mod:`bridge.fence_guard`,
+:mod:`bridge.ending`, :mod:`bridge.flight_report`), :mod:`bridge.stub` (the SITL-like plant
+stub, a test double of an autopilot), :mod:`bridge.cli` (``fly``, and ``plant`` from
+:mod:`bridge.plant_cli`),
 :mod:`bridge.testing` (the stub and a flight in one process, for tests),
 :mod:`bridge._simapi` (the one place that imports ``sim``).
 

@@ -9,27 +9,21 @@ from __future__ import annotations
 
 from typing import Any
 
-try:
-    from sim.cliargs import dead_time_arg, nonneg_float, positive_float
-    from sim.compare import markdown_table, traversal_time, variants_for
-    from sim.log import COLUMNS as LOG_COLUMNS
-    from sim.log import LogRecorder, SimLog
-    from sim.metrics import compute_metrics, json_safe
-    from sim.plant import Gust, Plant, PlantConfig
-    from sim.scenario import Scenario, builtin_scenarios, load_scenario
-    from sim.simulation import make_controller, run
-    from sim.textfmt import (
-        HelpFormatter,
-        check_output_dir,
-        check_output_file,
-        converged_text,
-        num,
-    )
-except ImportError as exc:  # pragma: no cover - only without the sim package
-    raise ImportError(
-        "the MAVLink bridge needs the rti-nmpc simulator package 'sim' (plant, scenarios, "
-        f"log, metrics); install the project (pip install -e .[mavlink]): {exc}"
-    ) from exc
+from sim.cliargs import dead_time_arg, nonneg_float, positive_float
+from sim.compare import markdown_table, traversal_time, variants_for
+from sim.log import COLUMNS as LOG_COLUMNS
+from sim.log import LogRecorder, SimLog
+from sim.metrics import compute_metrics, json_safe
+from sim.plant import Gust, Plant, PlantConfig
+from sim.scenario import Scenario, builtin_scenarios, load_scenario
+from sim.simulation import log_meta, make_controller, run
+from sim.textfmt import (
+    HelpFormatter,
+    check_output_dir,
+    check_output_file,
+    converged_text,
+    num,
+)
 
 __all__ = [
     "LOG_COLUMNS",
@@ -48,6 +42,7 @@ __all__ = [
     "dead_time_arg",
     "json_safe",
     "load_scenario",
+    "log_meta",
     "make_controller",
     "markdown_table",
     "nonneg_float",

@@ -1,8 +1,10 @@
 """Command-line front ends: ``rti-nmpc fly`` and ``rti-nmpc plant``.
 
-``add_fly_parser(subparsers)`` / ``add_plant_parser(subparsers)`` register the sub-commands
-on any argparse sub-parser collection (the main ``rti-nmpc`` CLI dispatches to them) and set
-``func(args) -> int``. ``python -m bridge fly|plant ...`` uses the same parsers.
+``add_subcommands(subparsers)`` registers both on the front door's sub-parsers
+(:mod:`cli.main`), each with ``func(args) -> int``; bad input raises
+:class:`~rti_nmpc.errors.UsageError` (or another RtiNmpcError / ValueError), which the front
+door prints as one line ``rti-nmpc: error: ...`` with exit 2. :func:`add_link_arguments` and
+:func:`link_options` are shared with ``rti-nmpc identify --connect``.
 """
 
 from __future__ import annotations
@@ -10,8 +12,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-from dataclasses import replace
 from typing import Any
+
+from rti_nmpc.errors import UsageError
 
 from ._simapi import (
     HelpFormatter,
@@ -23,6 +26,7 @@ from ._simapi import (
     num,
     positive_float,
 )
+from .plant_cli import add_plant_parser, run_plant
 
 EXIT_CODES = """exit codes:
   0    flight complete (held, then landed/loitered as asked)
@@ -40,6 +44,24 @@ EXIT_CODES = """exit codes:
   8    two sources claim to be the vehicle (heartbeats from one system/component disagree
        about mode/armed): held, then the --on-exit action; use MAVLink 2 signing
 """
+
+
+__all__ = [
+    "EXIT_CODES",
+    "add_fly_parser",
+    "add_link_arguments",
+    "add_plant_parser",
+    "add_subcommands",
+    "link_options",
+    "run_fly",
+    "run_plant",
+]
+
+
+def add_subcommands(subparsers: Any) -> None:
+    """Register ``fly`` and ``plant`` on the front door's sub-parsers (:mod:`cli.main`)."""
+    add_fly_parser(subparsers)
+    add_plant_parser(subparsers)
 
 
 def _fence_spec(text: str) -> str:
@@ -159,6 +181,41 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
         epilog=EXIT_CODES,
         formatter_class=HelpFormatter,
     )
+    _add_fly_scenario_arguments(p)
+    _add_fly_output_arguments(p)
+    _add_fly_safety_arguments(p)
+    _add_fly_controller_arguments(p)
+    p.add_argument(
+        "--telemetry",
+        choices=("position", "odometry"),
+        default="position",
+        help="state from LOCAL_POSITION_NED + ATTITUDE (default) or ODOMETRY",
+    )
+    add_link_arguments(p)
+    p.add_argument(
+        "--target-system",
+        type=int,
+        default=None,
+        metavar="ID",
+        help="the vehicle's system id (default: the first autopilot heartbeat)",
+    )
+    p.add_argument("--quiet", action="store_true", help="only warnings and errors")
+    p.add_argument(
+        "--compare",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="SET",
+        help="fly the scenario's comparison set (as `rti-nmpc compare`; or the named SET), one "
+        "complete flight per variant, and print its table; stops at the first flight that does "
+        "not end with exit 0",
+    )
+    p.set_defaults(func=run_fly)
+    return p
+
+
+def _add_fly_scenario_arguments(p: Any) -> None:
+    """``fly``: where to connect, what to fly, how high and how long."""
     p.add_argument(
         "--connect",
         required=True,
@@ -188,6 +245,10 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="S",
         help="controlled flight time, vehicle seconds (default: the scenario's)",
     )
+
+
+def _add_fly_output_arguments(p: Any) -> None:
+    """``fly``: the output files (--json, --log, --tlog)."""
     p.add_argument(
         "--json",
         dest="json_path",
@@ -210,6 +271,10 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="record all MAVLink traffic to this .tlog "
         "(default with --log: DIR/<scenario>-flight.tlog)",
     )
+
+
+def _add_fly_safety_arguments(p: Any) -> None:
+    """``fly``: setpoint frame, exit action, geofence, hold, landing wait, origin."""
     p.add_argument(
         "--frame",
         choices=("local", "body", "body-offset"),
@@ -264,6 +329,10 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="start: the scenario's initial pose is where the vehicle is when control starts "
         "(default); local: scenario coordinates are the vehicle's local ENU frame",
     )
+
+
+def _add_fly_controller_arguments(p: Any) -> None:
+    """``fly``: the controller (kind, horizon, vehicle model, weights, dead time)."""
     p.add_argument(
         "--controller",
         choices=("nmpc", "sqp", "lbsc"),
@@ -296,53 +365,19 @@ def add_fly_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="auto|off|S",
         help="dead-time compensation: auto (the vehicle's delay_s; the default), off, or seconds",
     )
-    p.add_argument(
-        "--telemetry",
-        choices=("position", "odometry"),
-        default="position",
-        help="state from LOCAL_POSITION_NED + ATTITUDE (default) or ODOMETRY",
-    )
-    add_link_arguments(p)
-    p.add_argument(
-        "--target-system",
-        type=int,
-        default=None,
-        metavar="ID",
-        help="the vehicle's system id (default: the first autopilot heartbeat)",
-    )
-    p.add_argument("--quiet", action="store_true", help="only warnings and errors")
-    p.add_argument(
-        "--compare",
-        nargs="?",
-        const="",
-        default=None,
-        metavar="SET",
-        help="fly the scenario's comparison set (as `rti-nmpc compare`; or the named SET), one "
-        "complete flight per variant, and print its table; stops at the first flight that does "
-        "not end with exit 0",
-    )
-    p.set_defaults(func=run_fly)
-    return p
 
 
 def _run_fly_compare(opts: Any, set_name: str | None) -> int:
     """``fly --compare``: every variant of the comparison set, then the table."""
-    from rti_nmpc import RtiNmpcError
-
     from .flycompare import fly_compare
 
-    try:
-        res = fly_compare(opts, set_name, sys.stdout)
-    except (RtiNmpcError, ValueError) as exc:
-        print(f"rti-nmpc fly: error: {exc}", file=sys.stderr)
-        return 2
+    res = fly_compare(opts, set_name, sys.stdout)  # bad input: RtiNmpcError / ValueError
     print(res.table)
     return res.exit_code
 
 
 def run_fly(args: argparse.Namespace) -> int:
-    from rti_nmpc import RtiNmpcError
-
+    """``rti-nmpc fly``: the exit code of the flight (bad input: UsageError, exit 2)."""
     from .flight import Flight, FlyOptions
 
     opts = FlyOptions(
@@ -376,16 +411,12 @@ def run_fly(args: argparse.Namespace) -> int:
         if args.tlog_path:
             check_output_file(args.tlog_path, "--tlog")
     except ValueError as exc:
-        print(f"rti-nmpc fly: error: {exc}", file=sys.stderr)
-        return 2
+        raise UsageError(str(exc)) from exc
     if args.compare is not None:
         return _run_fly_compare(opts, args.compare or None)
-    try:
-        flight = Flight(opts)
-    except (RtiNmpcError, ValueError) as exc:
-        print(f"rti-nmpc fly: error: {exc}", file=sys.stderr)
-        return 2
-    result = flight.run()
+    # a bad scenario, vehicle or --fence raises RtiNmpcError / ValueError: the front door
+    # prints it as one line, exit 2
+    result = Flight(opts).run()
     if not args.quiet and result.metrics:
         m = result.metrics
         lp = result.loop
@@ -399,199 +430,3 @@ def run_fly(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
     return result.exit_code
-
-
-def add_plant_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``plant``: the SITL-like plant stub (a test double of an autopilot)."""
-    p = subparsers.add_parser(
-        "plant",
-        help="run the SITL-like plant stub (an autopilot test double) on a MAVLink endpoint",
-        description="A test double of an autopilot: the simulator's plant "
-        "(SPEC section 1 model with "
-        "gain error, gusts, noise) behind MAVLink, behaving like ArduCopter (GUIDED) or PX4 "
-        "(OFFBOARD) for what the bridge uses. Not an autopilot. Runs until Ctrl-C (or --duration).",
-    )
-    p.add_argument(
-        "--listen",
-        required=True,
-        metavar="URL",
-        help="udpin:127.0.0.1:14550 (wait for the client there) or udpout:127.0.0.1:14550 "
-        "(push to a client listening there, like SITL)",
-    )
-    p.add_argument(
-        "--dialect", choices=("ardupilot", "px4"), default="ardupilot", help="autopilot to imitate"
-    )
-    p.add_argument(
-        "--scenario",
-        default=None,
-        metavar="SCENARIO",
-        help="take the plant settings (vehicle, gain error, gusts, noise, delay) "
-        "from this scenario",
-    )
-    p.add_argument(
-        "--vehicle",
-        default=None,
-        metavar="NAME|PATH",
-        help="the plant's nominal vehicle (default m100)",
-    )
-    p.add_argument(
-        "--gain-error",
-        type=positive_float,
-        default=None,
-        metavar="E",
-        help="factor on every gain K (1.3 = the paper's 30 %%)",
-    )
-    p.add_argument(
-        "--gust",
-        action="append",
-        default=None,
-        metavar="AXIS:T:D:V",
-        help="wind gust (F1) on AXIS (x|y|z) from T s for D s, peak V m/s; repeatable. Times count "
-        "from the first obeyed velocity setpoint",
-    )
-    p.add_argument(
-        "--noise",
-        type=nonneg_float,
-        default=None,
-        metavar="STD",
-        help="measurement noise std (every state)",
-    )
-    p.add_argument(
-        "--delay",
-        type=nonneg_float,
-        default=None,
-        metavar="S",
-        help="response delay (dead time) of the plant, s, every axis (default: the scenario's, "
-        "else the --vehicle file's delay_s, per axis)",
-    )
-    p.add_argument("--seed", type=int, default=None, metavar="K", help="noise seed")
-    p.add_argument(
-        "--speedup",
-        type=positive_float,
-        default=1.0,
-        metavar="X",
-        help="simulated s per wall s (default 1)",
-    )
-    p.add_argument(
-        "--physics-dt",
-        type=positive_float,
-        default=0.01,
-        metavar="S",
-        help="tick, s (default 0.01)",
-    )
-    p.add_argument(
-        "--ready-after",
-        type=nonneg_float,
-        default=2.0,
-        metavar="S",
-        help="simulated time until the position estimate is ready (default 2)",
-    )
-    p.add_argument(
-        "--sysid", type=int, default=1, metavar="ID", help="the stub's system id (default 1)"
-    )
-    p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
-    p.add_argument(
-        "--refuse-offboard", action="store_true", help="fault: PX4 always refuses OFFBOARD"
-    )
-    p.add_argument(
-        "--no-message-interval",
-        action="store_true",
-        help="fault: answer SET_MESSAGE_INTERVAL with UNSUPPORTED (only REQUEST_DATA_STREAM works)",
-    )
-    p.add_argument(
-        "--status-period",
-        type=nonneg_float,
-        default=1.0,
-        metavar="S",
-        help="wall seconds between status lines (0: none; default 1)",
-    )
-    p.add_argument(
-        "--duration",
-        type=positive_float,
-        default=None,
-        metavar="S",
-        help="stop after S wall seconds",
-    )
-    p.set_defaults(func=run_plant)
-    return p
-
-
-def run_plant(args: argparse.Namespace) -> int:
-    from rti_nmpc import RtiNmpcError, load_vehicle
-
-    from ._simapi import PlantConfig, load_scenario
-    from .mavlink_io import BridgeError, load_signing_key
-    from .stub import PlantStub, StubConfig, gust_from_text
-
-    try:
-        pc = load_scenario(args.scenario).plant if args.scenario else PlantConfig()
-        changes: dict[str, Any] = {}
-        if args.vehicle:
-            changes["vehicle"] = load_vehicle(args.vehicle)
-        if args.gain_error is not None:
-            changes["gain_error"] = args.gain_error
-        if args.gust:
-            changes["gusts"] = tuple(gust_from_text(g) for g in args.gust)
-        if args.noise is not None:
-            changes["noise_std"] = args.noise
-        if args.delay is not None:
-            changes["delay_s"] = args.delay
-        if args.seed is not None:
-            changes["seed"] = args.seed
-        pc = replace(pc, **changes) if changes else pc
-        key = load_signing_key(args.signing_key) if args.signing_key else None
-        cfg = StubConfig(
-            dialect=args.dialect,
-            plant=pc,
-            speedup=args.speedup,
-            physics_dt_s=args.physics_dt,
-            ready_after_s=args.ready_after,
-            system_id=args.sysid,
-            signing_key=key,
-            refuse_offboard=args.refuse_offboard,
-            refuse_message_interval=args.no_message_interval,
-            status_period_s=args.status_period,
-        )
-        stub = PlantStub(args.listen, cfg)
-    except (RtiNmpcError, ValueError, BridgeError, OSError) as exc:
-        print(f"rti-nmpc plant: error: {exc}", file=sys.stderr)
-        return 2
-    print(
-        f"[plant] {args.dialect} test double on {args.listen} (sys {args.sysid}), "
-        f"x{args.speedup:g} real time; plant: {pc.vehicle.name}, gain error {pc.gain_error}, "
-        f"{len(pc.gusts)} gust(s). Ctrl-C stops.",
-        file=sys.stderr,
-    )
-    from .signals import ending_signals
-
-    code = 0
-    with ending_signals() as guard:
-        try:
-            stub.run(args.duration)
-        except KeyboardInterrupt as exc:  # Ctrl-C (exit 0: the stub's stop button), SIGTERM,
-            # SIGHUP (128 + the signal number)
-            guard.ending = True
-            signum = getattr(exc, "signum", 2)
-            code = 0 if signum == 2 else int(getattr(exc, "exit_code", 1))
-        finally:
-            guard.ending = True
-            stub.stop()
-            with contextlib.suppress(OSError, ValueError):  # the console may be gone (SIGHUP)
-                print("\n[plant] stopped", file=sys.stderr)
-    return code
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="python -m bridge", description="rti-nmpc MAVLink bridge and plant stub"
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_fly_parser(sub)
-    add_plant_parser(sub)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    return int(args.func(args))

@@ -9,13 +9,23 @@ Times are seconds on the clock's own monotonic time line (not the vehicle's boot
 
 from __future__ import annotations
 
+import contextlib
 import select
 import time
+from collections.abc import Iterator
+from contextvars import ContextVar
 from typing import Protocol
 
 
 class Clock(Protocol):
-    """What the bridge needs of a clock: read it, sleep on it, wait for a socket on it."""
+    """What the bridge needs of a clock: read it, sleep on it, wait for a socket on it.
+
+    ``realtime``: computing takes time on this clock (the wall clock), so budgets in wall
+    seconds (OSQP's ``time_limit_s``) make sense; False for a virtual clock on which only
+    waits take time (lockstep), where such budgets would only tie the outcome to CPU load.
+    """
+
+    realtime: bool
 
     def monotonic(self) -> float:
         """Now, s (monotonic; only differences are meaningful)."""
@@ -33,6 +43,8 @@ class Clock(Protocol):
 
 class WallClock:
     """The real clock: ``time.monotonic`` / ``time.sleep`` / ``select``."""
+
+    realtime = True
 
     def monotonic(self) -> float:
         """Now, s (``time.monotonic``)."""
@@ -58,3 +70,24 @@ class WallClock:
 
 #: the process's wall clock (stateless; shared).
 WALL_CLOCK = WallClock()
+
+
+_CURRENT: ContextVar[Clock] = ContextVar("bridge_clock", default=WALL_CLOCK)
+
+
+def current_clock() -> Clock:
+    """The clock a flight built without one runs on: the wall clock, unless inside
+    :func:`using_clock` (in this thread / context)."""
+    return _CURRENT.get()
+
+
+@contextlib.contextmanager
+def using_clock(clock: Clock) -> Iterator[Clock]:
+    """Every flight built inside the block without a clock of its own runs on ``clock`` (a
+    command line run in-process, e.g. ``rti-nmpc fly`` in a lockstep test). A context
+    variable: other threads and contexts keep the wall clock."""
+    token = _CURRENT.set(clock)
+    try:
+        yield clock
+    finally:
+        _CURRENT.reset(token)

@@ -41,7 +41,19 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from bridge.fence_margin import FenceCheck, FenceMargin
 from rti_nmpc.errors import ConfigError
+
+__all__ = [
+    "Fence",
+    "FenceCheck",
+    "FenceError",
+    "FenceMargin",
+    "FenceSpec",
+    "derive_fence",
+    "parse_fence_spec",
+    "path_times",
+]
 
 Array = NDArray[np.float64]
 
@@ -80,95 +92,6 @@ def _finite(option: str, value: Any, what: str) -> float:
     if not math.isfinite(v):
         raise FenceError(option, value, f"give {what}")
     return v
-
-
-@dataclass(frozen=True)
-class FenceMargin:
-    """How far one point is from one bound of the fence.
-
-    Attributes:
-        bound: ``"x max"``, ``"x min"``, ``"y max"``, ``"y min"`` (scenario axes, relative to
-            the start point), ``"radius"``, ``"min altitude"`` or ``"max altitude"``.
-        limit_m: the bound (offset from the start point, radius, or altitude above home), m.
-        value_m: the point's value for that bound (same meaning), m.
-        margin_m: > 0 inside (distance to the bound), < 0 outside (by how much it is exceeded).
-        point_m: the point (x, y, z) in the scenario frame, m.
-        altitude_m: the point's altitude above home, m.
-        t_s: time of the point (flight/reference time), s, if known.
-        index: row of the point in the checked array, if any.
-    """
-
-    bound: str
-    limit_m: float
-    value_m: float
-    margin_m: float
-    point_m: tuple[float, float, float]
-    altitude_m: float
-    t_s: float | None = None
-    index: int | None = None
-
-    @property
-    def inside(self) -> bool:
-        return self.margin_m >= 0.0
-
-    def describe(self, frame: str = "scenario frame") -> str:
-        """One line: which bound, by how much, where (``point_m`` in ``frame``) and when."""
-        b = self.bound
-        if b == "radius":
-            what = f"{self.value_m:.2f} m from the start point"
-            side = "beyond the fence radius" if not self.inside else "inside the fence radius"
-        elif b.endswith("altitude"):
-            what = f"altitude {self.value_m:.2f} m"
-            lo = b.startswith("min")
-            if self.inside:
-                side = "above the fence's min altitude" if lo else "below the fence's max altitude"
-            else:
-                side = "below the fence's min altitude" if lo else "above the fence's max altitude"
-        else:
-            axis, hi = b[0], b.endswith("max")
-            what = f"{axis} {self.value_m:+.2f} m from the start point"
-            if self.inside:
-                side = f"inside the fence's {b}"
-            else:
-                side = f"{'beyond' if hi else 'below'} the fence's {b}"
-        lim = f"{self.limit_m:+.2f} m" if b[0] in "xy" else f"{self.limit_m:.2f} m"
-        x, y, z = self.point_m
-        when = f" at t = {self.t_s:.2f} s" if self.t_s is not None else ""
-        return (
-            f"{what} is {abs(self.margin_m):.2f} m {side} ({lim}){when}; {frame} "
-            f"({x:+.2f}, {y:+.2f}, {z:+.2f}) m"
-        )
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "bound": self.bound,
-            "limit_m": self.limit_m,
-            "value_m": self.value_m,
-            "margin_m": self.margin_m,
-            "point_m": list(self.point_m),
-            "altitude_m": self.altitude_m,
-            "t_s": self.t_s,
-            "index": self.index,
-        }
-
-
-@dataclass(frozen=True)
-class FenceCheck:
-    """The result of checking many points (a path, a predicted trajectory).
-
-    Attributes:
-        worst: the smallest margin over the points (None: no point was checked).
-        first_breach: the earliest point outside the fence (None: all inside).
-        points: how many points were checked.
-    """
-
-    worst: FenceMargin | None
-    first_breach: FenceMargin | None
-    points: int
-
-    @property
-    def ok(self) -> bool:
-        return self.first_breach is None
 
 
 @dataclass(frozen=True)
@@ -491,6 +414,56 @@ def _range(
     return lo, hi
 
 
+def _parse_box(option: str, val: str, part: str) -> dict[str, Any]:
+    """``box:H``, ``box:HX,HY`` or ``box:X0..X1,Y0..Y1`` (m)."""
+    axes = val.split(",")
+    if len(axes) == 1:
+        axes = axes * 2
+    if len(axes) != 2:
+        raise FenceError(option, part, "give box:H, box:HX,HY or box:X0..X1,Y0..Y1")
+    bounds = []
+    for a in axes:
+        if ".." in a:
+            lo, hi = _range(option, a, part, allow_open=False)
+            assert lo is not None and hi is not None  # allow_open=False gives both ends
+            bounds.append((lo, hi))
+        else:
+            h = _num(option, a, part, "give half-widths > 0 m")
+            if not h > 0:
+                raise FenceError(option, part, "give half-widths > 0 m (box:HX,HY)")
+            bounds.append((-h, h))
+    return {"shape": "box", "x_m": bounds[0], "y_m": bounds[1]}
+
+
+def _parse_radius(option: str, val: str, part: str) -> dict[str, Any]:
+    r = _num(option, val, part, "give a radius > 0 m")
+    if not r > 0:
+        raise FenceError(option, part, "give a radius > 0 m (radius:R)")
+    return {"shape": "radius", "radius_m": r}
+
+
+def _parse_alt(option: str, val: str, part: str) -> dict[str, Any]:
+    lo, hi = _range(option, val, part, allow_open=True)
+    if lo is None and hi is None:
+        raise FenceError(option, part, "give at least one end: alt:MIN..MAX")
+    return {"min_alt_m": lo, "max_alt_m": hi}
+
+
+def _parse_margin(option: str, val: str, part: str) -> dict[str, Any]:
+    m = _num(option, val, part, "give a margin >= 0 m")
+    if not m >= 0:
+        raise FenceError(option, part, "give a margin >= 0 m (margin:M)")
+    return {"margin_m": m}
+
+
+_PART_PARSERS = {
+    "box": _parse_box,
+    "radius": _parse_radius,
+    "alt": _parse_alt,
+    "margin": _parse_margin,
+}
+
+
 def parse_fence_spec(text: str, option: str = "--fence") -> FenceSpec:
     """Parse the ``--fence`` syntax (module docstring). Raises :class:`FenceError`."""
     parts = [p for p in re.split(r"[;\s]+", text.strip()) if p]
@@ -507,41 +480,10 @@ def parse_fence_spec(text: str, option: str = "--fence") -> FenceSpec:
         if group in seen:
             raise FenceError(option, text, f"{group} is given twice; give it once")
         seen.add(group)
-        if key == "box":
-            axes = val.split(",")
-            if len(axes) == 1:
-                axes = axes * 2
-            if len(axes) != 2:
-                raise FenceError(option, part, "give box:H, box:HX,HY or box:X0..X1,Y0..Y1")
-            bounds = []
-            for a in axes:
-                if ".." in a:
-                    lo, hi = _range(option, a, part, allow_open=False)
-                    assert lo is not None and hi is not None
-                    bounds.append((lo, hi))
-                else:
-                    h = _num(option, a, part, "give half-widths > 0 m")
-                    if not h > 0:
-                        raise FenceError(option, part, "give half-widths > 0 m (box:HX,HY)")
-                    bounds.append((-h, h))
-            kw.update(shape="box", x_m=bounds[0], y_m=bounds[1])
-        elif key == "radius":
-            r = _num(option, val, part, "give a radius > 0 m")
-            if not r > 0:
-                raise FenceError(option, part, "give a radius > 0 m (radius:R)")
-            kw.update(shape="radius", radius_m=r)
-        elif key == "alt":
-            lo, hi = _range(option, val, part, allow_open=True)
-            if lo is None and hi is None:
-                raise FenceError(option, part, "give at least one end: alt:MIN..MAX")
-            kw.update(min_alt_m=lo, max_alt_m=hi)
-        elif key == "margin":
-            m = _num(option, val, part, "give a margin >= 0 m")
-            if not m >= 0:
-                raise FenceError(option, part, "give a margin >= 0 m (margin:M)")
-            kw.update(margin_m=m)
-        else:
+        parse = _PART_PARSERS.get(key)
+        if parse is None:
             raise FenceError(option, part, f"unknown part {key!r}; {FENCE_SYNTAX}")
+        kw.update(parse(option, val, part))
     return FenceSpec(text=text, **kw)
 
 

@@ -1,7 +1,7 @@
 """The flight log streamed to disk as the flight goes (``fly`` and ``identify --connect``).
 
 :class:`StreamingRecorder` is a :class:`sim.log.LogRecorder` that keeps at most about one
-second of rows in memory: every ``flush_every_s`` (wall s) the rows so far are
+second of rows in memory: every ``flush_every_s`` (s of the flight's clock) the rows so far are
 
 * appended to a binary journal (``<base>.journal``: a sequence of ``numpy.save`` records, one
   structured array per chunk with a field per log column, exact float64), from which
@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
-import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -31,6 +30,7 @@ import numpy as np
 
 from ._simapi import LOG_COLUMNS as _COLUMNS
 from ._simapi import LogRecorder, SimLog
+from .clock import WALL_CLOCK, Clock
 
 
 class StreamingRecorder(LogRecorder):
@@ -41,7 +41,9 @@ class StreamingRecorder(LogRecorder):
         journal_path: the binary journal; None: a temporary file (removed by
             :meth:`discard_journal`).
         csv_path: also stream the rows to this ``.csv`` (simulator format), or None.
-        flush_every_s: wall seconds between flushes (at most this much is lost in a crash).
+        flush_every_s: seconds of ``clock`` between flushes (at most this much is lost in a
+            crash).
+        clock: the flight's clock (the wall clock, or a lockstep test's).
     """
 
     def __init__(
@@ -51,8 +53,10 @@ class StreamingRecorder(LogRecorder):
         journal_path: str | Path | None = None,
         csv_path: str | Path | None = None,
         flush_every_s: float = 1.0,
+        clock: Clock = WALL_CLOCK,
     ) -> None:
         super().__init__(meta)
+        self._clock = clock
         self.flush_every_s = float(flush_every_s)
         self._temp = journal_path is None
         if journal_path is None:
@@ -66,7 +70,7 @@ class StreamingRecorder(LogRecorder):
         self._csv_started = False
         self._flushed = 0  # rows already on disk
         self._held_only = False
-        self._last_flush = time.monotonic()
+        self._last_flush = self._clock.monotonic()
         self.flushes = 0
 
     def __len__(self) -> int:
@@ -76,7 +80,7 @@ class StreamingRecorder(LogRecorder):
     def add(self, *args: Any, **kwargs: Any) -> None:
         """Append a sample (as :meth:`sim.log.LogRecorder.add`); flush if one is due."""
         super().add(*args, **kwargs)
-        if time.monotonic() - self._last_flush >= self.flush_every_s:
+        if self._clock.monotonic() - self._last_flush >= self.flush_every_s:
             self.flush()
 
     def _pending(self) -> SimLog:
@@ -92,7 +96,7 @@ class StreamingRecorder(LogRecorder):
 
         A failing disk is not allowed to stop a flight: the rows then stay in memory (and
         the final log is still complete)."""
-        self._last_flush = time.monotonic()
+        self._last_flush = self._clock.monotonic()
         n = super().__len__()
         if n == 0 or self._fh is None:
             return

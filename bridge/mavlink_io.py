@@ -8,78 +8,83 @@
 * It locks onto the first *vehicle* heartbeat (an autopilot, not a GCS or companion) or on
   ``target_system`` if given; messages from any other system/component, undecodable bytes
   and (with signing on) unsigned or badly signed messages are dropped and counted.
-* :class:`VehicleClock` maps the vehicle's ``time_boot_ms`` to the wall clock (offset and
+* :class:`VehicleClock` maps the vehicle's ``time_boot_ms`` to the link's clock (offset and
   rate), so waits and staleness are measured in *vehicle* seconds and the bridge works
-  against a SITL running faster than real time.
+  against a SITL running faster than real time (or a lockstep test's virtual clock).
 * Everything received and sent is written to a ``.tlog`` (8-byte big-endian microseconds
-  + the raw MAVLink frame, the format of MAVProxy/QGroundControl telemetry logs).
+  + the raw MAVLink frame, the format of MAVProxy/QGroundControl telemetry logs;
+  :mod:`bridge.tlogfile`).
 * TCP links never reconnect on their own (pymavlink's ``autoreconnect`` would retry forever
   inside a read, hanging the bridge when the autopilot goes away): a closed connection sets
   :attr:`Link.down`, reads stop, a reconnect is tried at most once per ``reconnect_period_s``
   (each attempt bounded by ``connect_timeout_s``), and the caller decides when the link is lost
   (``--link-lost``).
 
-Every wait is bounded (a wall-clock timeout), never a bare blocking read.
+Every wait is bounded (a timeout on the link's :class:`~bridge.clock.Clock`), never a bare
+blocking read. The errors live in :mod:`bridge.link_errors`, the wire helpers (MAVLink 2,
+signing keys, datagram-wise reading) in :mod:`bridge.wire`; both are re-exported here.
 """
 
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import math
-import os
 import socket
-import struct
-import time
 from collections import deque
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from . import dialect as dl
 from .clock import WALL_CLOCK, Clock
+from .link_errors import (
+    BridgeError,
+    HeartbeatConflictError,
+    LinkLostError,
+    ModeChangedError,
+    NoHeartbeatError,
+    VehicleRefusedError,
+)
+from .tlogfile import Tlog
+from .vehicle_clock import VehicleClock
+from .vehicle_state import (
+    LANDED_STATE_NAMES,
+    MAV_LANDED_STATE_IN_AIR,
+    MAV_LANDED_STATE_LANDING,
+    MAV_LANDED_STATE_ON_GROUND,
+    MAV_LANDED_STATE_TAKEOFF,
+    MAV_LANDED_STATE_UNDEFINED,
+    MSG_ID_EXTENDED_SYS_STATE,
+    LinkStats,
+    Stamped,
+    VehicleState,
+)
+from .wire import _is_signed_frame, _Quiet, incoming_frames, load_signing_key, mavutil_v2
 
-
-class BridgeError(RuntimeError):
-    """A bounded wait ran out or the vehicle refused something; the message says what to do."""
-
-    exit_code = 1
-
-
-class NoHeartbeatError(BridgeError):
-    exit_code = 4
-
-
-class VehicleRefusedError(BridgeError):
-    exit_code = 5
-
-
-class LinkLostError(BridgeError):
-    exit_code = 4
-
-
-MSG_ID_EXTENDED_SYS_STATE = 245
-MAV_LANDED_STATE_UNDEFINED = 0
-MAV_LANDED_STATE_ON_GROUND = 1
-MAV_LANDED_STATE_IN_AIR = 2
-MAV_LANDED_STATE_TAKEOFF = 3
-MAV_LANDED_STATE_LANDING = 4
-LANDED_STATE_NAMES = {0: "undefined", 1: "on ground", 2: "in air", 3: "taking off", 4: "landing"}
-
-
-class ModeChangedError(BridgeError):
-    """The vehicle left the flight mode (pilot/GCS or a failsafe): the bridge stopped commanding."""
-
-    exit_code = 3
-
-
-class HeartbeatConflictError(BridgeError):
-    """Heartbeats from the vehicle's system/component contradict each other (mode or armed
-    state flip back and forth): two sources claim to be the vehicle. Without signing the bridge
-    cannot tell which is real: it answers with the safe action (hold, then the exit action)."""
-
-    exit_code = 8
+__all__ = [
+    "LANDED_STATE_NAMES",
+    "MAV_LANDED_STATE_IN_AIR",
+    "MAV_LANDED_STATE_LANDING",
+    "MAV_LANDED_STATE_ON_GROUND",
+    "MAV_LANDED_STATE_TAKEOFF",
+    "MAV_LANDED_STATE_UNDEFINED",
+    "MSG_ID_EXTENDED_SYS_STATE",
+    "BridgeError",
+    "HeartbeatConflictError",
+    "Link",
+    "LinkLostError",
+    "LinkStats",
+    "ModeChangedError",
+    "NoHeartbeatError",
+    "Stamped",
+    "Tlog",
+    "VehicleClock",
+    "VehicleRefusedError",
+    "VehicleState",
+    "incoming_frames",
+    "load_signing_key",
+    "mavutil_v2",
+]
 
 
 #: heartbeats that return to a (mode, armed) state left less than this long ago (vehicle s)
@@ -97,265 +102,8 @@ MAX_CLOCK_JUMP_S = 5.0
 CLOCK_JUMP_CONFIRM = 25
 
 
-def mavutil_v2() -> Any:
-    """pymavlink's ``mavutil`` with MAVLink 2 selected (needed for signing and message ids > 255).
-
-    pymavlink picks the wire protocol from the ``MAVLINK20`` environment variable when the
-    dialect module is loaded (and would switch on its own when it first sees a v2 frame,
-    losing signing state); select it up front, once.
-    """
-    from pymavlink import mavutil
-
-    if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
-        os.environ["MAVLINK20"] = "1"
-        mavutil.set_dialect(mavutil.current_dialect)
-    return mavutil
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """Read a MAVLink 2 signing key file.
-
-    Accepted contents: 32 raw bytes; 64 hexadecimal characters; or any other text, taken as
-    a passphrase and hashed with SHA-256 (as MAVProxy's ``signing setup`` does).
-    """
-    p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise BridgeError(f"signing key {p}: cannot read it ({exc.strerror})") from None
-    if len(raw) == 32:
-        return raw
-    text = raw.decode("utf-8", errors="replace").strip()
-    if len(text) == 64:
-        with contextlib.suppress(ValueError):
-            return bytes.fromhex(text)
-    if not text:
-        raise BridgeError(f"signing key {p}: the file is empty")
-    return hashlib.sha256(text.encode()).digest()
-
-
-class _Quiet:
-    """A write-only sink for pymavlink's console prints (``redirect_stdout``)."""
-
-    def write(self, text: str) -> int:
-        return len(text)
-
-    def flush(self) -> None:
-        pass
-
-
-class Tlog:
-    """Writer of a ``.tlog``: ``>Q`` microseconds since the Unix epoch + the raw frame.
-
-    Flushed to the operating system at least every ``flush_every_s`` (wall s, default 1) and
-    always in whole records, so a crash or a kill loses at most the last second and never
-    leaves half a frame behind.
-    """
-
-    def __init__(self, path: str | Path, flush_every_s: float = 1.0) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = self.path.open("wb", buffering=0)  # our own buffer: whole records only
-        self._buf = bytearray()
-        self.frames = 0
-        self.flush_every_s = flush_every_s
-        self._last_flush = time.monotonic()
-
-    def write(self, buf: bytes | bytearray) -> None:
-        if self._fh.closed:
-            return
-        usec = int(time.time() * 1e6) & ~3
-        self._buf += struct.pack(">Q", usec) + bytes(buf)
-        self.frames += 1
-        now = time.monotonic()
-        if now - self._last_flush >= self.flush_every_s or len(self._buf) >= 1 << 16:
-            self.flush()
-
-    def flush(self) -> None:
-        """Hand the buffered records to the operating system."""
-        self._last_flush = time.monotonic()
-        if self._buf and not self._fh.closed:
-            data, self._buf = bytes(self._buf), bytearray()
-            self._fh.write(data)
-
-    def close(self) -> None:
-        if not self._fh.closed:
-            with contextlib.suppress(OSError):
-                self.flush()
-            self._fh.close()
-
-
-class VehicleClock:
-    """The vehicle's boot clock seen from the wall clock.
-
-    ``t_vehicle ~ t_last + rate (wall - wall_last)``.
-
-    ``rate`` (vehicle seconds per wall second) is estimated over the last ``window_s`` of wall
-    time; until two samples span ``min_span_s`` it is ``default_rate``.
-    """
-
-    def __init__(
-        self, window_s: float = 2.0, min_span_s: float = 0.2, default_rate: float = 1.0
-    ) -> None:
-        self.window_s = window_s
-        self.min_span_s = min_span_s
-        self.default_rate = default_rate
-        self._samples: deque[tuple[float, float]] = deque()
-        self.last_vehicle_s: float | None = None
-        self.last_wall_s = 0.0
-        self.resets = 0
-
-    def update(self, vehicle_s: float, wall_s: float) -> None:
-        if self.last_vehicle_s is not None and vehicle_s < self.last_vehicle_s - 1.0:
-            self._samples.clear()  # the vehicle rebooted (clock went back)
-            self.resets += 1
-            self.last_vehicle_s = None
-        if self.last_vehicle_s is not None and vehicle_s < self.last_vehicle_s:
-            return  # reordered / older sample: keep the newest
-        self.last_vehicle_s = vehicle_s
-        self.last_wall_s = wall_s
-        self._samples.append((wall_s, vehicle_s))
-        while len(self._samples) > 2 and self._samples[0][0] < wall_s - self.window_s:
-            self._samples.popleft()
-
-    @property
-    def known(self) -> bool:
-        return self.last_vehicle_s is not None
-
-    def restart(self) -> None:
-        """Forget the rate samples (e.g. after reading a backlog in one burst)."""
-        self._samples.clear()
-
-    def span_s(self) -> float:
-        """Wall time covered by the samples the rate is estimated from."""
-        return self._samples[-1][0] - self._samples[0][0] if len(self._samples) >= 2 else 0.0
-
-    @property
-    def rate(self) -> float:
-        if len(self._samples) >= 2:
-            (w0, v0), (w1, v1) = self._samples[0], self._samples[-1]
-            if w1 - w0 >= self.min_span_s and v1 > v0:
-                return min(max((v1 - v0) / (w1 - w0), 0.01), 1000.0)
-        return self.default_rate
-
-    def now(self, wall_s: float | None = None) -> float:
-        """Predicted vehicle time now (s); 0 if the clock was never seen."""
-        if self.last_vehicle_s is None:
-            return 0.0
-        w = time.monotonic() if wall_s is None else wall_s
-        return self.last_vehicle_s + self.rate * (w - self.last_wall_s)
-
-    def wall_duration(self, vehicle_s: float) -> float:
-        """Wall seconds that ``vehicle_s`` vehicle seconds are expected to take."""
-        return vehicle_s / self.rate
-
-
-@dataclass
-class Stamped:
-    """The newest message of one type and when (wall, monotonic) it arrived."""
-
-    msg: Any
-    wall_s: float
-
-
-@dataclass
-class LinkStats:
-    rx_accepted: int = 0
-    rx_bad: int = 0
-    rx_other_system: int = 0
-    rx_before_lock: int = 0
-    rx_unsigned_rejected: int = 0
-    rx_implausible: int = 0  # telemetry rejected as implausible (Link.implausible says why)
-    rx_signed_no_key: int = 0  # signed frames received while the bridge has no signing key
-    heartbeat_conflicts: int = 0  # heartbeats returning to a state left < CONFLICT_WINDOW_S ago
-    tx: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
-
-
-@dataclass
-class VehicleState:
-    """Everything the bridge has heard from the vehicle (newest of each kind)."""
-
-    heartbeat: Stamped | None = None
-    local_position: Stamped | None = None
-    attitude: Stamped | None = None
-    odometry: Stamped | None = None
-    ekf_flags: int | None = None
-    sys_status: Stamped | None = None
-    landed_state: int | None = None  # EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)
-    acks: dict[int, Stamped] = field(default_factory=dict)
-    statustext: deque[str] = field(default_factory=lambda: deque(maxlen=20))
-    heartbeats: int = 0
-
-    @property
-    def custom_mode(self) -> int | None:
-        return None if self.heartbeat is None else int(self.heartbeat.msg.custom_mode)
-
-    @property
-    def armed(self) -> bool:
-        return self.heartbeat is not None and bool(
-            self.heartbeat.msg.base_mode & dl.MAV_MODE_FLAG_SAFETY_ARMED
-        )
-
-
 def _hb_state_text(state: tuple[int, bool]) -> str:
     return f"custom mode {state[0]} {'armed' if state[1] else 'disarmed'}"
-
-
-def _is_signed_frame(msg: Any) -> bool:
-    """A MAVLink 2 frame with the signed flag (incompat_flags bit 0)."""
-    try:
-        buf = msg.get_msgbuf()
-        return len(buf) > 2 and buf[0] == 0xFD and bool(buf[2] & 0x01)
-    except Exception:
-        return False
-
-
-def incoming_frames(conn: Any, on_bad: Callable[[], None]) -> Iterable[Any]:
-    """Decoded frames waiting on a pymavlink connection (bounded per call).
-
-    UDP is read datagram by datagram: a MAVLink frame never spans datagrams, so bytes left
-    over at a datagram's end (a truncated frame) are dropped instead of being glued to the
-    next datagram's frames (pymavlink's stream parser would otherwise eat good frames), and
-    a datagram without any frame does not end the read (pymavlink's ``recv_msg`` returns
-    None then, which would leave the rest queued). Undecodable input calls ``on_bad``.
-    """
-    mavutil = mavutil_v2()
-    if isinstance(conn, mavutil.mavudp):
-        mav = conn.mav
-        for _ in range(5_000):  # bounded: one call never spins forever on a flood
-            try:
-                data = conn.recv()
-            except OSError:
-                return
-            if not data:
-                return
-            try:
-                m = mav.parse_char(data)
-                while m is not None:
-                    conn.post_message(m)
-                    yield m
-                    m = mav.parse_char(b"")
-            except Exception:  # malformed bytes must never take a link down
-                on_bad()
-            if mav.buf_len() > 0:
-                on_bad()
-                mav.buf = bytearray()
-                mav.buf_index = 0
-                mav.expected_length = int(getattr(mavutil.mavlink, "HEADER_LEN_V1", 6)) + 2
-                mav.have_prefix_error = False
-        return
-    for _ in range(10_000):
-        try:
-            msg = conn.recv_msg()
-        except Exception:
-            on_bad()
-            continue
-        if msg is None:
-            return
-        yield msg
 
 
 class Link:
@@ -417,10 +165,10 @@ class Link:
         self.target_system = target_system
         self.target_component = target_component
         self.state = VehicleState()
-        self.vclock = VehicleClock()
+        self.vclock = VehicleClock(clock=clock)
         self.stats = LinkStats()
         self.signing = signing_key is not None
-        self.tlog = Tlog(tlog) if tlog else None
+        self.tlog = Tlog(tlog, clock=clock) if tlog else None
         self.heartbeat_period_s = heartbeat_period_s
         self.clock = clock
         self._clock = clock.monotonic
@@ -443,6 +191,10 @@ class Link:
             self.mav.set_send_callback(self._on_send)
         else:
             self.mav.set_send_callback(self._count_send)
+        # a lockstep test clock (bridge.lockstep) counts this link's datagrams for its handshake
+        register = getattr(clock, "register_link", None)
+        if callable(register):
+            register(self)
 
     # -- plumbing ------------------------------------------------------------------------------
     def _mark_down(self, why: str) -> None:

@@ -36,7 +36,12 @@ takeoff and landing are a vertical velocity ramp at ``takeoff_speed_m_s`` /
 Time: the stub advances its clock in ``physics_dt_s`` ticks, paced against the wall clock
 at ``speedup`` (1 = real time), drift-free. Like ArduPilot SITL it never waits for the
 client. In-process use: :class:`PlantStub` with :meth:`PlantStub.start` /
-:meth:`PlantStub.stop` (a thread); command line: ``rti-nmpc plant`` (:func:`main_plant`).
+:meth:`PlantStub.stop` (a thread); command line: ``rti-nmpc plant`` (:mod:`bridge.plant_cli`).
+The settings are :mod:`bridge.stub_config`, the command answers :mod:`bridge.stub_commands`,
+the heartbeat and telemetry :mod:`bridge.stub_telemetry`.
+Lockstep (the tests): no thread; :class:`bridge.lockstep.LockstepClock` calls
+:meth:`PlantStub.receive` and :meth:`PlantStub.step` from the flight's waits, one tick at a
+time on a virtual clock shared with the flight (``speedup`` is then unused).
 """
 
 from __future__ import annotations
@@ -48,21 +53,23 @@ import sys
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any, TextIO
 
 import numpy as np
 from numpy.typing import NDArray
 
 from . import dialect as dl
-from . import frames
+from . import frames, stub_commands, stub_telemetry
 from . import setpoint as sp
-from ._simapi import Gust, Plant, PlantConfig
+from ._simapi import Plant
 from .mavlink_io import incoming_frames, mavutil_v2
+from .stub_config import ReceivedSetpoint, StubConfig, gust_from_text
+
+__all__ = ["PlantStub", "ReceivedSetpoint", "StubConfig", "gust_from_text"]
 
 Array = NDArray[np.float64]
 
-MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
 _ZERO4 = np.zeros(4)
 _ZERO4.flags.writeable = False
 _STREAM_MSGS = {
@@ -71,87 +78,6 @@ _STREAM_MSGS = {
     dl.MAV_DATA_STREAM_EXTRA1: (dl.MSG_ID_ATTITUDE,),
     dl.MAV_DATA_STREAM_EXTRA3: (dl.MSG_ID_EKF_STATUS_REPORT,),
 }
-_SUPPORTED_STREAMS = (
-    dl.MSG_ID_SYS_STATUS,
-    dl.MSG_ID_ATTITUDE,
-    dl.MSG_ID_LOCAL_POSITION_NED,
-    dl.MSG_ID_EKF_STATUS_REPORT,
-    dl.MSG_ID_ODOMETRY,
-)
-_ARDU_MODES_OK = {
-    dl.COPTER_MODES[m]
-    for m in ("STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "LAND", "BRAKE", "POSHOLD", "RTL")
-}
-
-
-@dataclass(frozen=True)
-class StubConfig:
-    """Settings of the plant stub.
-
-    Attributes:
-        dialect: ``"ardupilot"`` or ``"px4"``.
-        plant: the simulator's plant settings (vehicle, gain error, gusts, noise, delay).
-        x0: initial true state in the controller frame (ENU, z up); default on the ground
-            at the origin, heading north (ENU yaw pi/2).
-        speedup: simulated seconds per wall second.
-        physics_dt_s: integration/telemetry tick, s (simulated).
-        system_id, component_id: the stub's MAVLink ids.
-        ready_after_s: simulated time until the position estimate is usable (EKF ready).
-        guided_timeout_s: ArduPilot GUID_TIMEOUT.
-        offboard_loss_s: PX4 setpoint-loss timeout (COM_OF_LOSS_T-like).
-        offboard_stream_min_s: PX4: a setpoint stream must be this old before OFFBOARD.
-        default_stream_hz: PX4 default rate of LOCAL_POSITION_NED and ATTITUDE.
-        gusts_from_control: gust windows count from the first obeyed setpoint that commands
-            horizontal motion or yaw (take-off climbs and zero-velocity holds do not count), so
-            a scenario's gusts hit the same part of the flight as in simulation; False: from boot.
-        refuse_offboard, refuse_message_interval: fault switches (OFFBOARD always denied;
-            SET_MESSAGE_INTERVAL answered UNSUPPORTED, so only REQUEST_DATA_STREAM works).
-        signing_key: 32-byte MAVLink 2 key: sign everything, reject unsigned input.
-        status_period_s: wall seconds between one-line status prints (0: never).
-    """
-
-    dialect: str = "ardupilot"
-    plant: PlantConfig = field(default_factory=PlantConfig)
-    x0: tuple[float, ...] = (0.0, 0.0, 0.0, math.pi / 2, 0.0, 0.0, 0.0, 0.0)
-    speedup: float = 1.0
-    physics_dt_s: float = 0.01
-    system_id: int = 1
-    component_id: int = dl.MAV_COMP_ID_AUTOPILOT1
-    ready_after_s: float = 2.0
-    guided_timeout_s: float = 3.0
-    offboard_loss_s: float = 0.5
-    offboard_stream_min_s: float = 1.0
-    default_stream_hz: float = 50.0
-    takeoff_speed_m_s: float = 1.0
-    land_speed_m_s: float = 0.7
-    gusts_from_control: bool = True
-    refuse_offboard: bool = False
-    refuse_message_interval: bool = False
-    signing_key: bytes | None = None
-    status_period_s: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.dialect not in dl.DIALECTS:
-            raise ValueError(f"dialect {self.dialect!r}: use 'ardupilot' or 'px4'")
-        if not (math.isfinite(self.speedup) and 0.01 <= self.speedup <= 1000):
-            raise ValueError(f"speedup {self.speedup!r}: use a number in 0.01..1000")
-        if not (0.0005 <= self.physics_dt_s <= 0.05):
-            raise ValueError(f"physics_dt_s {self.physics_dt_s!r}: use 0.0005..0.05 s")
-
-
-@dataclass(frozen=True)
-class ReceivedSetpoint:
-    """A SET_POSITION_TARGET_LOCAL_NED as the stub saw it (for tests and the status line)."""
-
-    t_s: float
-    src_system: int
-    frame: int
-    type_mask: int
-    vx: float
-    vy: float
-    vz: float
-    yaw_rate: float
-    obeyed: bool
 
 
 class PlantStub:
@@ -305,6 +231,33 @@ class PlantStub:
         end = None if duration_wall_s is None else time.monotonic() + duration_wall_s
         self._loop(end)
 
+    # -- lockstep (bridge.lockstep.LockstepClock steps the stub instead of the thread) ---------
+    @property
+    def running(self) -> bool:
+        """The stub's own thread runs (paced by the wall clock at ``speedup``)."""
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def closed(self) -> bool:
+        """:meth:`stop` was called (the socket is closed: the vehicle is gone)."""
+        return self._stop.is_set()
+
+    @property
+    def next_tick_s(self) -> float:
+        """Simulated time at the end of the next physics tick, s."""
+        return (self._ticks + 1) * self.config.physics_dt_s
+
+    def receive(self) -> None:
+        """Handle every datagram waiting on the socket now (at the stub's time :attr:`t`)."""
+        if not self.closed:
+            self._receive()
+
+    def step(self) -> None:
+        """One physics tick: integrate ``physics_dt_s``, then send what is due."""
+        if not self.closed:
+            with self._lock:
+                self._tick()
+
     def _run_safe(self) -> None:
         try:
             self._loop(None)
@@ -391,87 +344,10 @@ class PlantStub:
             self.streams[mid] = [1.0 / rate_hz, self.t]
 
     def _command(self, msg: Any) -> None:
-        c = int(msg.command)
-        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-        if c == dl.MAV_CMD_SET_MESSAGE_INTERVAL:
-            mid = int(p[0])
-            if self.config.refuse_message_interval:
-                self._ack(msg, dl.MAV_RESULT_UNSUPPORTED)
-            elif mid not in _SUPPORTED_STREAMS:
-                self._ack(msg, dl.MAV_RESULT_DENIED)
-            else:
-                us = p[1]
-                if us < 0:
-                    self._set_stream(mid, 0.0)
-                elif us > 0:
-                    self._set_stream(mid, 1e6 / us)
-                self._ack(msg, dl.MAV_RESULT_ACCEPTED)
-        elif c == dl.MAV_CMD_COMPONENT_ARM_DISARM:
-            self._arm_command(msg, p[0] >= 0.5)
-        elif c == dl.MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & dl.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                self._ack(msg, dl.MAV_RESULT_UNSUPPORTED, "only custom modes are supported")
-                return
-            result, text = self._try_mode(self.dialect.custom_mode_from_command(p))
-            self._ack(msg, result, text)
-        elif c == dl.MAV_CMD_NAV_TAKEOFF:
-            self._takeoff(msg, p[6])
-        elif c == dl.MAV_CMD_NAV_LAND:
-            self._enter_mode(self.dialect.land_mode)
-            self._ack(msg, dl.MAV_RESULT_ACCEPTED)
-        else:
-            self._ack(msg, dl.MAV_RESULT_UNSUPPORTED)
-
-    def _arm_command(self, msg: Any, arm: bool) -> None:
-        if not arm:
-            if self.airborne and self.mode != self.dialect.land_mode:
-                self._ack(msg, dl.MAV_RESULT_DENIED, "Disarm denied: flying")
-                return
-            self.armed = False
-            self._event("disarmed")
-            self._ack(msg, dl.MAV_RESULT_ACCEPTED)
-            return
-        if not self.ekf_ready:
-            text = (
-                "Arming denied: no position estimate"
-                if self.is_px4
-                else "PreArm: Need Position Estimate"
-            )
-            self._ack(
-                msg,
-                dl.MAV_RESULT_TEMPORARILY_REJECTED if self.is_px4 else dl.MAV_RESULT_FAILED,
-                text,
-            )
-            return
-        self.armed = True
-        self._event("armed")
-        self._ack(msg, dl.MAV_RESULT_ACCEPTED)
+        stub_commands.command(self, msg)
 
     def _try_mode(self, mode: int) -> tuple[int, str | None]:
-        d = self.dialect
-        if self.is_px4:
-            if d.same_mode(mode, dl.PX4_OFFBOARD):
-                if self.config.refuse_offboard:
-                    self._event("OFFBOARD refused (fault switch)")
-                    return dl.MAV_RESULT_DENIED, "Switching to Offboard is currently not available"
-                if not self._stream_alive(self.config.offboard_stream_min_s):
-                    self._event("OFFBOARD refused: no setpoint stream")
-                    return dl.MAV_RESULT_DENIED, "Offboard: no setpoint stream, mode not available"
-                if not self.ekf_ready:
-                    return dl.MAV_RESULT_DENIED, "Offboard: no position estimate"
-            elif dl.px4_split(mode)[0] not in (
-                dl.PX4_MAIN["POSCTL"],
-                dl.PX4_MAIN["AUTO"],
-                dl.PX4_MAIN["ALTCTL"],
-            ):
-                return dl.MAV_RESULT_UNSUPPORTED, f"mode {d.mode_name(mode)} not simulated"
-        else:
-            if mode not in _ARDU_MODES_OK:
-                return dl.MAV_RESULT_UNSUPPORTED, f"mode {d.mode_name(mode)} not simulated"
-            if mode == d.flight_mode and not self.ekf_ready:
-                return dl.MAV_RESULT_FAILED, "Flight mode change failed: Need Position Estimate"
-        self._enter_mode(mode)
-        return dl.MAV_RESULT_ACCEPTED, None
+        return stub_commands.try_mode(self, mode)
 
     def _enter_mode(self, mode: int) -> None:
         if mode != self.mode:
@@ -486,29 +362,6 @@ class PlantStub:
 
     def _in_flight_mode(self) -> bool:
         return self.dialect.same_mode(self.mode, self.dialect.flight_mode)
-
-    def _takeoff(self, msg: Any, alt: float) -> None:
-        if not self.armed:
-            self._ack(msg, dl.MAV_RESULT_FAILED, "Takeoff: not armed")
-            return
-        if not self.is_px4 and self.mode != self.dialect.flight_mode:
-            self._ack(msg, dl.MAV_RESULT_FAILED, "Takeoff: GUIDED mode required")
-            return
-        if self.airborne:
-            self._ack(msg, dl.MAV_RESULT_FAILED, "Takeoff: already flying")
-            return
-        if not math.isfinite(alt) or alt <= 0:
-            if self.is_px4:
-                alt = 2.5  # MIS_TAKEOFF_ALT default
-            else:
-                self._ack(msg, dl.MAV_RESULT_DENIED, "Takeoff: give the altitude in param7")
-                return
-        if self.is_px4:
-            self._enter_mode(dl.PX4_TAKEOFF)
-        self.takeoff_target = float(alt)
-        self.airborne = True
-        self._event(f"takeoff to {alt:g} m")
-        self._ack(msg, dl.MAV_RESULT_ACCEPTED)
 
     def _stream_alive(self, min_age_s: float) -> bool:
         return (
@@ -677,61 +530,10 @@ class PlantStub:
             self._send_stream(mid)
 
     def _heartbeat(self) -> None:
-        base = dl.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | dl.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if self._in_flight_mode():
-            base |= dl.MAV_MODE_FLAG_GUIDED_ENABLED
-        if self.armed:
-            base |= dl.MAV_MODE_FLAG_SAFETY_ARMED
-        status = dl.MAV_STATE_ACTIVE if self.airborne else dl.MAV_STATE_STANDBY
-        ap = dl.MAV_AUTOPILOT_PX4 if self.is_px4 else dl.MAV_AUTOPILOT_ARDUPILOTMEGA
-        self.mav.heartbeat_send(dl.MAV_TYPE_QUADROTOR, ap, base, int(self.mode), status)
+        stub_telemetry.send_heartbeat(self)
 
     def _send_stream(self, mid: int) -> None:
-        tbm = round(self.t * 1000.0)
-        x = self.plant.measure()
-        tel = frames.ned_from_state(x)
-        if mid == dl.MSG_ID_ATTITUDE:
-            # sent first in a tick (ordered by id below), so LOCAL_POSITION_NED completes a sample
-            self.mav.attitude_send(tbm, 0.0, 0.0, tel.yaw_ned, 0.0, 0.0, tel.yawspeed_frd)
-        elif mid == dl.MSG_ID_LOCAL_POSITION_NED:
-            self.mav.local_position_ned_send(tbm, *tel.pos_ned, *tel.vel_ned)
-        elif mid == dl.MSG_ID_ODOMETRY:
-            q = frames.quaternion_from_yaw(tel.yaw_ned)
-            u, v, w, r = frames.flu_to_frd(float(x[4]), float(x[5]), float(x[6]), float(x[7]))
-            nan_cov = [math.nan] + [0.0] * 20
-            self.mav.odometry_send(
-                round(self.t * 1e6),
-                1,
-                12,
-                *tel.pos_ned,
-                list(q),
-                u,
-                v,
-                w,
-                0.0,
-                0.0,
-                r,
-                nan_cov,
-                nan_cov,
-            )
-        elif mid == dl.MSG_ID_EKF_STATUS_REPORT:
-            flags = (
-                dl.EKF_ATTITUDE | dl.EKF_VELOCITY_HORIZ | dl.EKF_VELOCITY_VERT | dl.EKF_POS_VERT_ABS
-            )
-            if self.ekf_ready:
-                flags |= (
-                    dl.EKF_POS_HORIZ_REL
-                    | dl.EKF_POS_HORIZ_ABS
-                    | dl.EKF_PRED_POS_HORIZ_REL
-                    | dl.EKF_PRED_POS_HORIZ_ABS
-                )
-            else:
-                flags |= dl.EKF_CONST_POS_MODE
-            self.mav.ekf_status_report_send(flags, 0.01, 0.01, 0.01, 0.01, 0.0)
-        elif mid == dl.MSG_ID_SYS_STATUS:
-            present = 0x3F | MAV_SYS_STATUS_PREARM_CHECK
-            health = present if self.ekf_ready else present & ~MAV_SYS_STATUS_PREARM_CHECK
-            self.mav.sys_status_send(present, present, health, 100, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
+        stub_telemetry.send_stream(self, mid)
 
     # -- status line ------------------------------------------------------------------------------
     def status_line(self) -> str:
@@ -753,13 +555,3 @@ class PlantStub:
         with contextlib.suppress(Exception):
             self.out.write(("\r" + line + " " * 4) if tty else (line + "\n"))
             self.out.flush()
-
-
-def gust_from_text(text: str) -> Gust:
-    """``AXIS:T_START:DURATION:VMAX`` (e.g. ``y:5:3:0.2``) -> a gust window."""
-    parts = text.split(":")
-    if len(parts) != 4:
-        raise ValueError(
-            f"--gust {text!r}: use AXIS:T_START_S:DURATION_S:V_MAX_M_S, e.g. y:5:3:0.2"
-        )
-    return Gust(parts[0], float(parts[1]), float(parts[2]), float(parts[3]))

@@ -1,8 +1,8 @@
 """Read an ArduPilot DataFlash (onboard, SD-card) log (``.bin``) for identification.
 
-The file is read with pymavlink's own DataFlash reader (:class:`pymavlink.DFReader.DFReader_binary`;
-no parser of ours). Everything is placed on the autopilot's clock (``TimeUS``, microseconds
-since boot) and ends as the :class:`identify.logs.Recording` that the ``.tlog`` reader
+The file is read with pymavlink's own DataFlash reader (:mod:`identify.dataflashscan`; no
+parser of ours). Everything is placed on the autopilot's clock (``TimeUS``, microseconds
+since boot) and ends as the :class:`identify.recording.Recording` that the ``.tlog`` reader
 produces, so the fit, the report, the refusals, ``--start/--end`` and ``--axes`` are shared.
 
 Messages read (ArduCopter 4.x; checked against the ArduCopter 4.7 SITL's logs):
@@ -34,10 +34,9 @@ a time constant much below 0.1 s (the yaw rate) is not well resolved.
 
 from __future__ import annotations
 
-import contextlib
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -46,25 +45,19 @@ from numpy.typing import NDArray
 
 from bridge import dialect as dl
 from bridge import frames
-from identify.logs import (
+from identify.dataflashscan import GUIP_VELOCITY, DataFlashRaw, holdings, scan
+from identify.recording import (
     LogError,
     Recording,
-    _body_velocity,
-    _check_nonempty,
-    _hold_until,
-    _interp_gapped,
-    _median_interval,
-    _telemetry_period,
+    body_velocity,
+    hold_until,
+    interp_gapped,
+    median_interval,
+    telemetry_period,
 )
 
 Array = NDArray[np.float64]
 
-#: GUIP.Type of ArduCopter's guided velocity submode (ModeGuided::SubMode::VelAccel)
-GUIP_VELOCITY = 4
-#: ArduCopter log events (AP_Logger LogEvent)
-EV_ARMED, EV_DISARMED, EV_LAND_COMPLETE, EV_NOT_LANDED = 10, 11, 18, 28
-#: MAVC commands after which a setpoint stops being in force
-MODE_COMMANDS = {17, 20, 21, 22, 176, 192, 300, 400}
 #: which LOG_BITMASK bit enables a message (ArduCopter)
 BITMASK_HINT = {
     "PSCN": "LOG_BITMASK bit 5 (NTUN, +32)",
@@ -72,188 +65,8 @@ BITMASK_HINT = {
     "ATT": "LOG_BITMASK bit 1 (ATTITUDE_MED, +2) or bit 0 (ATTITUDE_FAST, +1)",
     "XKF1": "EK3_LOG_LEVEL 0 or 1",
 }
-_WANTED = (
-    "GUIP",
-    "PSCN",
-    "PSCE",
-    "PSCD",
-    "XKF1",
-    "ATT",
-    "RATE",
-    "MODE",
-    "ARM",
-    "EV",
-    "MAVC",
-    "VER",
-    "MSG",
-    "PARM",
-)
-_PREFIX = {"": 1.0, "c": 1e-2, "m": 1e-3, "d": 1e-1, "k": 1e3, "µ": 1e-6}
-
-
-@dataclass
-class DataFlashRaw:
-    """What the identification and the flight review take from a DataFlash log.
-
-    Times are autopilot seconds since boot; velocities NED m/s; angles rad (NED heading);
-    rates rad/s (body FRD)."""
-
-    source: str
-    counts: Counter[str] = field(default_factory=Counter)
-    firmware: str | None = None
-    guip: list[tuple[float, int, float, float, float]] = field(default_factory=list)
-    psc: dict[str, list[tuple[float, float, float, float]]] = field(
-        default_factory=lambda: {"N": [], "E": [], "D": []}
-    )  # axis -> (t, desired velocity, velocity, position)
-    xkf1: list[tuple[float, float, float, float, float, float, float, float]] = field(
-        default_factory=list
-    )  # (t, yaw, vn, ve, vd, pn, pe, pd), core 0
-    att: list[tuple[float, float]] = field(default_factory=list)  # (t, yaw)
-    rate: list[tuple[float, float, float]] = field(default_factory=list)  # (t, desired, actual)
-    modes: list[tuple[float, int]] = field(default_factory=list)
-    armed: list[tuple[float, bool]] = field(default_factory=list)
-    airborne: list[tuple[float, bool]] = field(default_factory=list)
-    cuts: list[tuple[float, int]] = field(default_factory=list)  # (t, MAVC command)
-    params: dict[str, float] = field(default_factory=dict)
-    first_s: float = math.nan
-    last_s: float = math.nan
-
-
-def _scale(fmt: Any, column: str, base: str) -> float:
-    """The factor to SI of ``column`` (pymavlink's units string after FMTU, e.g. 'cm/s')."""
-    units = getattr(fmt, "units", None)
-    if not units or column not in fmt.colhash:
-        return 1.0
-    u = str(units[fmt.colhash[column]] or "")
-    if not u.endswith(base):
-        return 1.0
-    pre = u[: -len(base)].strip()
-    if pre in _PREFIX:
-        return _PREFIX[pre]
-    try:
-        return float(pre)
-    except ValueError:
-        return 1.0
-
-
-def scan(path: str | Path) -> DataFlashRaw:
-    """Read the messages the identification and the review need (bounded by the file)."""
-    from pymavlink import DFReader
-
-    p = Path(path)
-    raw = DataFlashRaw(source=str(p))
-    _check_nonempty(p, "a DataFlash log")
-    with p.open("rb") as fh:
-        head = fh.read(3)
-    if head[:2] != b"\xa3\x95":
-        raise LogError(
-            f"{p}: not an ArduPilot DataFlash log (it does not start with a DataFlash "
-            "message header A3 95)"
-        )
-    try:
-        reader = DFReader.DFReader_binary(str(p), zero_time_base=False)
-    except (OSError, ValueError, IndexError, KeyError, TypeError) as exc:
-        raise LogError(f"{p}: pymavlink cannot read it as a DataFlash log: {exc}") from None
-    except Exception as exc:  # a damaged log may raise anything in the reader
-        raise LogError(f"{p}: pymavlink cannot read it as a DataFlash log: {exc!r}") from None
-    try:
-        for tid, n in enumerate(getattr(reader, "counts", []) or []):
-            fmt = reader.formats.get(tid)
-            if n and fmt is not None:
-                raw.counts[fmt.name] += int(n)
-        scales: dict[str, float] = {}
-
-        def sc(m: Any, col: str, base: str) -> float:
-            key = m.get_type() + "." + col
-            if key not in scales:
-                scales[key] = _scale(m.fmt, col, base)
-            return scales[key]
-
-        for _ in range(100_000_000):
-            try:
-                m = reader.recv_match(type=set(_WANTED), strict=True)
-            except Exception:  # a corrupt record ends the usable part
-                raw.counts["(undecodable)"] += 1
-                break
-            if m is None:
-                break
-            mt = m.get_type()
-            t = getattr(m, "TimeUS", None)
-            ts = float(t) * 1e-6 if t is not None else math.nan
-            if math.isfinite(ts):
-                raw.first_s = ts if not math.isfinite(raw.first_s) else min(raw.first_s, ts)
-                raw.last_s = ts if not math.isfinite(raw.last_s) else max(raw.last_s, ts)
-            if mt == "GUIP":
-                k = sc(m, "vX", "m/s")
-                raw.guip.append(
-                    (ts, int(m.Type), float(m.vX) * k, float(m.vY) * k, -float(m.vZ) * k)
-                )
-            elif mt in ("PSCN", "PSCE", "PSCD"):
-                ax = mt[-1]
-                k = sc(m, "V" + ax, "m/s")
-                kp = sc(m, "P" + ax, "m")
-                raw.psc[ax].append(
-                    (
-                        ts,
-                        float(getattr(m, "DV" + ax)) * k,
-                        float(getattr(m, "V" + ax)) * k,
-                        float(getattr(m, "P" + ax)) * kp,
-                    )
-                )
-            elif mt == "XKF1":
-                if int(getattr(m, "C", 0)) != 0:
-                    continue
-                raw.xkf1.append(
-                    (
-                        ts,
-                        math.radians(float(m.Yaw)),
-                        float(m.VN),
-                        float(m.VE),
-                        float(m.VD),
-                        float(m.PN),
-                        float(m.PE),
-                        float(m.PD),
-                    )
-                )
-            elif mt == "ATT":
-                raw.att.append((ts, math.radians(float(m.Yaw))))
-            elif mt == "RATE":
-                raw.rate.append((ts, math.radians(float(m.YDes)), math.radians(float(m.Y))))
-            elif mt == "MODE":
-                raw.modes.append((ts, int(getattr(m, "ModeNum", getattr(m, "Mode", -1)))))
-            elif mt == "ARM":
-                raw.armed.append((ts, bool(m.ArmState)))
-            elif mt == "EV":
-                ev = int(m.Id)
-                if ev in (EV_ARMED, EV_DISARMED):
-                    raw.armed.append((ts, ev == EV_ARMED))
-                elif ev in (EV_NOT_LANDED, EV_LAND_COMPLETE):
-                    raw.airborne.append((ts, ev == EV_NOT_LANDED))
-            elif mt == "MAVC":
-                if int(m.Cmd) in MODE_COMMANDS:
-                    raw.cuts.append((ts, int(m.Cmd)))
-            elif mt == "VER":
-                raw.firmware = str(getattr(m, "FWS", "") or "") or raw.firmware
-            elif mt == "MSG" and raw.firmware is None:
-                text = str(getattr(m, "Message", ""))
-                if text.startswith(("ArduCopter", "ArduPlane", "ArduRover", "ArduSub")):
-                    raw.firmware = text
-            elif mt == "PARM":
-                raw.params[str(m.Name)] = float(m.Value)
-    finally:
-        with contextlib.suppress(Exception):  # closing a damaged reader must not mask the result
-            reader.close()
-    if not raw.counts or sum(v for k, v in raw.counts.items() if k != "FMT") == 0:
-        raise LogError(f"{p}: no DataFlash message could be read (damaged or truncated log)")
-    return raw
-
-
-def _holdings(raw: DataFlashRaw) -> str:
-    top = [(k, v) for k, v in raw.counts.most_common() if k not in ("FMT", "FMTU", "UNIT", "MULT")]
-    more = len(top) - 8
-    return ", ".join(f"{k} x{v}" for k, v in top[:8]) + (
-        f" and {more} other type(s)" if more > 0 else ""
-    )
+#: longest gap between measurements interpolated across (s)
+MAX_GAP_S = 0.5
 
 
 def _sorted(rows: list[tuple[Any, ...]]) -> NDArray[Any]:
@@ -337,8 +150,8 @@ def ned_velocity(raw: DataFlashRaw) -> tuple[Array, Array, str]:
     if raw.psc["N"] and raw.psc["E"] and raw.psc["D"]:
         n, e, d = (_sorted(raw.psc[k]) for k in "NED")
         t = n[:, 0]
-        ve = _interp_gapped(e[:, 0], e[:, 2], t, 0.5)
-        vd = _interp_gapped(d[:, 0], d[:, 2], t, 0.5)
+        ve = interp_gapped(e[:, 0], e[:, 2], t, 0.5)
+        vd = interp_gapped(d[:, 0], d[:, 2], t, 0.5)
         return t, np.column_stack([n[:, 2], ve, vd]), "PSCN.VN/PSCE.VE/PSCD.VD"
     if raw.xkf1:
         x = _sorted(raw.xkf1)
@@ -351,13 +164,109 @@ def ned_position(raw: DataFlashRaw) -> tuple[Array, Array]:
     if raw.psc["N"] and raw.psc["E"] and raw.psc["D"]:
         n, e, d = (_sorted(raw.psc[k]) for k in "NED")
         t = n[:, 0]
-        pe = _interp_gapped(e[:, 0], e[:, 3], t, 0.5)
-        pd = _interp_gapped(d[:, 0], d[:, 3], t, 0.5)
+        pe = interp_gapped(e[:, 0], e[:, 3], t, 0.5)
+        pd = interp_gapped(d[:, 0], d[:, 3], t, 0.5)
         return t, np.column_stack([n[:, 3], pe, pd])
     if raw.xkf1:
         x = _sorted(raw.xkf1)
         return x[:, 0], x[:, 5:8]
     return np.zeros(0), np.zeros((0, 3))
+
+
+@dataclass
+class _Measured:
+    """The measured streams of a DataFlash log: per axis (u, v, w, r) times (s) and values,
+    the velocity times (s), the ENU heading track (s, rad unwrapped) and the labels."""
+
+    meas: list[tuple[Array, Array]]
+    t_v: Array
+    yaw_t: Array
+    yaw_enu: Array
+    label: str
+
+
+def _measured(raw: DataFlashRaw, notes: list[str]) -> _Measured:
+    """The body velocities (PSCx, else XKF1, rotated with the heading) and the yaw rate
+    (RATE.Y); refused without a velocity or a heading."""
+    src = raw.source
+    t_v, v_ned, vel_label = ned_velocity(raw)
+    if t_v.size == 0:
+        raise LogError(
+            f"{src}: no measured velocity: the log has neither PSCN/PSCE/PSCD (enable them with "
+            f"{BITMASK_HINT['PSCN']}) nor XKF1 ({BITMASK_HINT['XKF1']}); it holds {holdings(raw)}"
+        )
+    yaw_t, yaw_enu, yaw_label = _yaw_track(raw)
+    if yaw_t.size == 0:
+        raise LogError(
+            f"{src}: no heading (ATT or XKF1): the body-frame velocities need it (enable ATT with "
+            f"{BITMASK_HINT['ATT']}); it holds {holdings(raw)}"
+        )
+    body = body_velocity(t_v, v_ned, yaw_t, yaw_enu, MAX_GAP_S)
+    meas: list[tuple[Array, Array]] = [(t_v, body[:, 0]), (t_v, body[:, 1]), (t_v, body[:, 2])]
+    rate = _sorted(raw.rate)
+    label = f"{vel_label} + {yaw_label}"
+    if rate.size:
+        meas.append((rate[:, 0], -rate[:, 2]))  # FRD z (down) -> FLU yaw rate CCW
+        label += " + RATE.Y"
+    else:
+        empty = np.zeros(0)
+        meas.append((empty, empty))
+        notes.append(
+            "no RATE message: the yaw rate r is not measured (enable it with "
+            f"{BITMASK_HINT['RATE']})"
+        )
+    return _Measured(meas, t_v, yaw_t, yaw_enu, label)
+
+
+def _guip_velocities(raw: DataFlashRaw) -> list[tuple[float, int, float, float, float]]:
+    """The GUIP velocity targets (sorted); refused when there is none."""
+    guip = sorted(raw.guip)
+    vel = [g for g in guip if g[1] == GUIP_VELOCITY]
+    if vel:
+        return vel
+    other = Counter(g[1] for g in guip)
+    why = (
+        f"its {len(guip)} GUIP target(s) are not velocity targets (types "
+        + ", ".join(f"{k} x{v}" for k, v in sorted(other.items()))
+        + ")"
+        if guip
+        else "no GUIP (guided-mode target) message"
+    )
+    raise LogError(
+        f"{raw.source}: no velocity setpoints: {why}; identification needs the velocity "
+        "setpoints that GUIDED received (GUIP Type 4); use the flight's .tlog, or "
+        f"--setpoints reported for the autopilot's own targets; it holds {holdings(raw)}"
+    )
+
+
+def _guip_commands(
+    raw: DataFlashRaw, yaw_t: Array, yaw_enu: Array, notes: list[str]
+) -> tuple[Array, Array, str, float]:
+    """(times, body commands, label, median period) of the GUIP velocity targets, rotated
+    into the body frame with the heading at their time (r is not commanded)."""
+    vel = _guip_velocities(raw)
+    skipped = len(raw.guip) - len(vel)
+    if skipped:
+        notes.append(f"{skipped} GUIP target(s) of other guided submodes skipped")
+    cmd_t = np.array([g[0] for g in vel])
+    psi_sp = interp_gapped(yaw_t, yaw_enu, cmd_t, MAX_GAP_S)
+    cmd = np.full((cmd_t.size, 4), np.nan)
+    no_yaw = 0
+    for i, g in enumerate(vel):
+        cmd[i, 2] = frames.local_ned_to_command(g[2], g[3], g[4], 0.0, 0.0)[2]
+        if math.isfinite(psi_sp[i]):
+            cmd[i, 0:2] = frames.local_ned_to_command(g[2], g[3], g[4], 0.0, psi_sp[i])[0:2]
+        else:
+            no_yaw += 1
+    if no_yaw:
+        notes.append(f"{no_yaw} setpoint(s) without a heading near them: their u, v are unknown")
+    notes.append(
+        "ArduCopter's DataFlash log has no yaw-rate setpoint (GUIP holds velocities only): "
+        "r is not commanded here; fit r from the flight's .tlog, or with --setpoints "
+        "reported against the rate controller's target RATE.YDes"
+    )
+    label = "GUIP (velocity targets received in GUIDED)"
+    return cmd_t, cmd, label, median_interval(cmd_t)
 
 
 def recording_from_raw(
@@ -369,88 +278,21 @@ def recording_from_raw(
     d = dl.ARDUPILOT
     if raw.firmware and not raw.firmware.startswith("ArduCopter"):
         notes.append(f"firmware {raw.firmware!r}: read as ArduCopter (GUIDED = mode 4)")
-    t_v, v_ned, vel_label = ned_velocity(raw)
-    if t_v.size == 0:
-        raise LogError(
-            f"{src}: no measured velocity: the log has neither PSCN/PSCE/PSCD (enable them with "
-            f"{BITMASK_HINT['PSCN']}) nor XKF1 ({BITMASK_HINT['XKF1']}); it holds {_holdings(raw)}"
-        )
-    yaw_t, yaw_enu, yaw_label = _yaw_track(raw)
-    if yaw_t.size == 0:
-        raise LogError(
-            f"{src}: no heading (ATT or XKF1): the body-frame velocities need it (enable ATT with "
-            f"{BITMASK_HINT['ATT']}); it holds {_holdings(raw)}"
-        )
-    max_gap = 0.5
-    body = _body_velocity(t_v, v_ned, yaw_t, yaw_enu, max_gap)
-    empty = np.zeros(0)
-    meas: list[tuple[Array, Array]] = [(t_v, body[:, 0]), (t_v, body[:, 1]), (t_v, body[:, 2])]
-    rate = _sorted(raw.rate)
-    if rate.size:
-        meas.append((rate[:, 0], -rate[:, 2]))  # FRD z (down) -> FLU yaw rate CCW
-        r_label = "RATE.Y"
-    else:
-        meas.append((empty, empty))
-        r_label = ""
-        notes.append(
-            "no RATE message: the yaw rate r is not measured (enable it with "
-            f"{BITMASK_HINT['RATE']})"
-        )
-    period = _telemetry_period(t_v, max_gap, notes)
-
-    # --- commands -------------------------------------------------------------------------------
+    measured = _measured(raw, notes)
+    period = telemetry_period(measured.t_v, MAX_GAP_S, notes)
     mode_cuts = sorted({m[0] for m in raw.modes} | {c[0] for c in raw.cuts})
     if setpoints == "reported":
-        cmd_t, cmd, sp_label, sp_period = _reported_commands(raw, yaw_t, yaw_enu, src)
+        cmd_t, cmd, sp_label, sp_period = _reported_commands(
+            raw, measured.yaw_t, measured.yaw_enu, src
+        )
         hold_max = max(0.3, 3.0 * sp_period) if math.isfinite(sp_period) else 0.3
     else:
-        guip = sorted(raw.guip)
-        vel = [g for g in guip if g[1] == GUIP_VELOCITY]
-        if not vel:
-            other = Counter(g[1] for g in guip)
-            why = (
-                f"its {len(guip)} GUIP target(s) are not velocity targets (types "
-                + ", ".join(f"{k} x{v}" for k, v in sorted(other.items()))
-                + ")"
-                if guip
-                else "no GUIP (guided-mode target) message"
-            )
-            raise LogError(
-                f"{src}: no velocity setpoints: {why}; identification needs the velocity "
-                "setpoints that GUIDED received (GUIP Type 4); use the flight's .tlog, or "
-                f"--setpoints reported for the autopilot's own targets; it holds {_holdings(raw)}"
-            )
-        skipped = len(guip) - len(vel)
-        if skipped:
-            notes.append(f"{skipped} GUIP target(s) of other guided submodes skipped")
-        cmd_t = np.array([g[0] for g in vel])
-        psi_sp = _interp_gapped(yaw_t, yaw_enu, cmd_t, max_gap)
-        cmd = np.full((cmd_t.size, 4), np.nan)
-        no_yaw = 0
-        for i, g in enumerate(vel):
-            cmd[i, 2] = frames.local_ned_to_command(g[2], g[3], g[4], 0.0, 0.0)[2]
-            if math.isfinite(psi_sp[i]):
-                cmd[i, 0:2] = frames.local_ned_to_command(g[2], g[3], g[4], 0.0, psi_sp[i])[0:2]
-            else:
-                no_yaw += 1
-        if no_yaw:
-            notes.append(
-                f"{no_yaw} setpoint(s) without a heading near them: their u, v are unknown"
-            )
-        notes.append(
-            "ArduCopter's DataFlash log has no yaw-rate setpoint (GUIP holds velocities only): "
-            "r is not commanded here; fit r from the flight's .tlog, or with --setpoints "
-            "reported against the rate controller's target RATE.YDes"
+        cmd_t, cmd, sp_label, sp_period = _guip_commands(
+            raw, measured.yaw_t, measured.yaw_enu, notes
         )
-        sp_label = "GUIP (velocity targets received in GUIDED)"
-        sp_period = _median_interval(cmd_t)
-        hold_max = (
-            min(d.setpoint_timeout_s, max(0.3, 3.0 * sp_period))
-            if math.isfinite(sp_period)
-            else d.setpoint_timeout_s
-        )
-    until = _hold_until(cmd_t, hold_max, np.array(mode_cuts), notes)
-
+        timeout = d.setpoint_timeout_s
+        hold_max = min(timeout, max(0.3, 3.0 * sp_period)) if math.isfinite(sp_period) else timeout
+    until = hold_until(cmd_t, hold_max, np.array(mode_cuts), notes)
     valid = valid_intervals(raw, d.flight_mode, notes)
     if not valid and require_valid:
         raise LogError(
@@ -462,7 +304,7 @@ def recording_from_raw(
         "kind": "dataflash",
         "autopilot": "ardupilot",
         "firmware": raw.firmware,
-        "telemetry": f"{vel_label} + {yaw_label}" + (f" + {r_label}" if r_label else ""),
+        "telemetry": measured.label,
         "telemetry_period_s": period,
         "setpoints": sp_label,
         "setpoints_used": int(cmd_t.size),
@@ -476,13 +318,13 @@ def recording_from_raw(
         cmd_t,
         cmd,
         until,
-        meas,
+        measured.meas,
         valid,
         period_s=period,
         fallback_dt_s=0.1,
         min_dt_s=0.0025,
-        grid_t0=float(t_v[0]),
-        max_gap_s=max_gap,
+        grid_t0=float(measured.t_v[0]),
+        max_gap_s=MAX_GAP_S,
         source=src,
         kind="dataflash",
         notes=notes,
@@ -498,15 +340,15 @@ def _reported_commands(
     if not have_psc and not raw.rate:
         raise LogError(
             f"{src}: --setpoints reported needs PSCN/PSCE/PSCD ({BITMASK_HINT['PSCN']}) or RATE "
-            f"({BITMASK_HINT['RATE']}); it holds {_holdings(raw)}"
+            f"({BITMASK_HINT['RATE']}); it holds {holdings(raw)}"
         )
     rows: list[tuple[float, Array]] = []
     if have_psc:
         n, e, dd = (_sorted(raw.psc[k]) for k in "NED")
         t = n[:, 0]
-        dve = _interp_gapped(e[:, 0], e[:, 1], t, 0.5)
-        dvd = _interp_gapped(dd[:, 0], dd[:, 1], t, 0.5)
-        psi = _interp_gapped(yaw_t, yaw_enu, t, 0.5)
+        dve = interp_gapped(e[:, 0], e[:, 1], t, 0.5)
+        dvd = interp_gapped(dd[:, 0], dd[:, 1], t, 0.5)
+        psi = interp_gapped(yaw_t, yaw_enu, t, 0.5)
         for i in range(t.size):
             c = np.full(4, np.nan)
             if math.isfinite(dvd[i]):
@@ -526,7 +368,7 @@ def _reported_commands(
     cmd = np.array([r[1] for r in rows])
     last = np.full(4, np.nan)
     last_t = np.full(4, -np.inf)
-    period = _median_interval(t_all)
+    period = median_interval(t_all)
     hold = max(0.3, 3.0 * period) if math.isfinite(period) else 0.3
     for i in range(t_all.size):
         known = np.isfinite(cmd[i])
@@ -535,8 +377,8 @@ def _reported_commands(
         fresh = (t_all[i] - last_t) <= hold
         cmd[i] = np.where(fresh, last, np.nan)
     sp_period = min(
-        _median_interval(_sorted(raw.psc["N"])[:, 0]) if have_psc else math.inf,
-        _median_interval(_sorted(raw.rate)[:, 0]) if raw.rate else math.inf,
+        median_interval(_sorted(raw.psc["N"])[:, 0]) if have_psc else math.inf,
+        median_interval(_sorted(raw.rate)[:, 0]) if raw.rate else math.inf,
     )
     label = (
         "the autopilot's targets ("

@@ -41,11 +41,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge import fence as fz
-from bridge._simapi import LogRecorder, Scenario, load_scenario
+from bridge.clock import Clock
+from bridge.control_loop import wait_for_sample, wait_fresh_sample
 from bridge.flight import Flight, FlyOptions
 from bridge.mavlink_io import BridgeError
+from bridge.session import Session
+from bridge.telemetry import TelemetrySample
 from identify.fit import AXES, UNITS
 from rti_nmpc import Vehicle
+from sim.log import LogRecorder
+from sim.scenario import Scenario, load_scenario
+from sim.simulation import log_meta
 
 Array = NDArray[np.float64]
 
@@ -282,6 +288,7 @@ class ExcitationFlight(Flight):
         vehicle: Vehicle,
         out: TextIO | None = None,
         by_dialect: Mapping[str, DialectPlan] | None = None,
+        clock: Clock | None = None,
     ) -> None:
         """``by_dialect``: plans chosen once the autopilot is known (keyed by dialect name,
         ``"ardupilot"`` / ``"px4"``): its plan and altitude replace ``plan`` and
@@ -291,15 +298,15 @@ class ExcitationFlight(Flight):
         self.t0_vehicle_s: float | None = None
         alt = opts.takeoff_alt_m if opts.takeoff_alt_m is not None else 3.0
         sc = excitation_scenario(plan, vehicle, alt)
-        super().__init__(replace(opts, scenario=sc, vehicle=None, duration_s=None), out)
+        super().__init__(replace(opts, scenario=sc, vehicle=None, duration_s=None), out, clock)
 
-    def _prepare_vehicle(self) -> None:
+    def prepare_vehicle(self, s: Session) -> None:
         """Pick the plan of the detected autopilot (``by_dialect``), then arm and take off.
 
         The plan (and its box) is final only from here on: whatever derives from
         ``self.plan.box_m`` (the box check) must read it after this point."""
-        d = self.dialect
-        if self.by_dialect is not None and d is not None and d.name in self.by_dialect:
+        d = s.dialect
+        if self.by_dialect is not None and d.name in self.by_dialect:
             choice = self.by_dialect[d.name]
             self.plan = choice.plan
             self.opts = replace(self.opts, takeoff_alt_m=choice.altitude_m)
@@ -311,17 +318,17 @@ class ExcitationFlight(Flight):
             )
             for n in choice.notes:
                 self.say(n)
-        super()._prepare_vehicle()
+        super().prepare_vehicle(s)
 
-    def _build_controller(self) -> None:
+    def build_controller(self) -> None:
         """No controller: the schedule is open loop."""
 
-    def _check_fence_before_arming(self) -> None:
+    def check_fence_before_arming(self) -> None:
         """No reference path: the fence is the box around the point the excitation starts at
         (:func:`excitation_fence`, placed then); its floor is checked before arming by
-        :meth:`_check_reference_altitude`."""
+        :meth:`check_reference_altitude`."""
 
-    def _check_reference_altitude(self, alt: float) -> None:
+    def check_reference_altitude(self, alt: float) -> None:
         floor = alt - self.plan.box_m
         if floor < self.opts.min_alt_m:
             raise BridgeError(
@@ -330,40 +337,20 @@ class ExcitationFlight(Flight):
                 "shrink --box"
             )
 
-    def _control_loop(self) -> tuple[LogRecorder, str]:
-        o, sc, link, plan = self.opts, self.sc, self.link, self.plan
-        assert link is not None
+    def control_loop(self, s: Session) -> tuple[LogRecorder, str]:
+        """Fly the schedule on the vehicle's clock; abort on stale telemetry or leaving the box."""
+        o, sc, plan = self.opts, self.sc, self.plan
         dt = sc.dt_s
         n_steps = math.ceil(plan.duration_s / dt - 1e-9)
-        scale = np.asarray(sc.controller_vehicle.input_scale, dtype=float)
         tol = 0.5 / o.telemetry_hz
-        t_seen = self._sample_time() or 0.0
-        self._wait(lambda: (self._sample_time() or 0.0) > t_seen, 1.0, "fresh telemetry")
-        first = self._local_state()
-        assert first is not None
-        x_first, T0, _ = first
-        self.t0_vehicle_s = T0
-        p0 = np.asarray(x_first[:3], dtype=float).copy()
-        fence = self.fence_flight = excitation_fence(p0, plan.box_m)
-        self.fence_report.update(enabled=True, fence=fence.as_dict())
-        ref = np.concatenate([p0, [float(x_first[3])], np.zeros(4)])
-        meta = {
-            "name": "identify-flight",
-            "scenario_name": "identify",
-            "dt_s": dt,
-            "u_max": float(sc.nmpc.u_max),
-            "obstacles": [],
-            "source": "mavlink",
-            "connect": o.connect,
-            "dialect": self.dialect.name if self.dialect else None,
-            "frame": o.frame,
-            "origin": "local",
-            "input_scale": [float(s) for s in scale],
-            "excitation": plan.as_dict(),
-            "t0_vehicle_s": T0,
-        }
-        rec = self._new_recorder(meta)
-        link.idle_hook = None  # the loop sends every setpoint itself
+        first = wait_fresh_sample(s)
+        t0 = self.t0_vehicle_s = first.t_meas
+        box = _Box.around(first.x_local, plan.box_m)
+        self.fence.placed = box.fence
+        self.fence.report.update(enabled=True, fence=box.fence.as_dict())
+        rec = self.new_recorder(self._log_meta(s, t0))
+        s.link.idle_hook = None  # the loop sends every setpoint itself
+        p0 = box.p0
         self.say(
             f"excitation from local ENU ({p0[0]:+.2f}, {p0[1]:+.2f}, {p0[2]:+.2f}) m: "
             + plan.describe()
@@ -371,61 +358,102 @@ class ExcitationFlight(Flight):
         k = 0
         label_prev = ""
         while k < n_steps:
-            self._check_stop()
-            t_k = T0 + k * dt
-            got = False
-            while True:
-                self._watch_mode("the excitation")
-                ts = self._sample_time()
-                if ts is not None and ts >= t_k - tol:
-                    got = True
-                    break
-                rate = self.vclock.rate
-                stale_s = stale_limit_s(o.stale_s, rate)
-                if self.vclock.now() > t_k + stale_s:
-                    link.poll(0.0)
-                    ts = self._sample_time()
-                    got = ts is not None and ts >= t_k - tol
-                    break
-                link.poll(min(0.01, self._period(0.01)))
-                self._check_stop()
-            if not got:
-                self._send_hold()
-                age = self.vclock.now() - (self._sample_time() or T0)
-                raise ExcitationAbortedError(
-                    f"telemetry is {age:.2f} s old (> --stale {o.stale_s:g} s"
-                    + (f", {stale_s:.2f} s at x{rate:.3g}" if stale_s > o.stale_s else "")
-                    + f") at t = {k * dt:.1f} s of the excitation: aborted; holding zero "
-                    "velocity, then " + o.on_exit + self._rejected_note()
-                )
-            sample = self._local_state()
-            assert sample is not None
-            x_local, t_meas, wall_in = sample
-            kk = math.floor((t_meas - T0 + tol) / dt)
-            if kk > k:  # late: jump to the newest grid sample (the schedule is on the clock)
-                k = kk
-                if k >= n_steps:
-                    break
-            t_ctrl = k * dt
-            breach = fence.check_points(x_local[None, :3], [t_ctrl]).first_breach
-            if breach is not None:
-                self._send_hold()
-                self.fence_report["breach"] = {"kind": "the measured position", **breach.as_dict()}
-                axis = breach.bound[0] if breach.bound[0] in "xy" else "z"
-                off = breach.value_m if axis != "z" else breach.value_m - float(p0[2])
-                raise ExcitationAbortedError(
-                    f"the vehicle left the +/-{plan.box_m:g} m box ({axis} {off:+.2f} m from the "
-                    f"start, local ENU) at t = {t_ctrl:.1f} s of the excitation: "
-                    f"{breach.describe('local ENU')}; aborted; holding zero velocity, then "
-                    f"{o.on_exit}"
-                )
-            cmd, label = plan.command_at(t_ctrl)
-            if label != label_prev:
-                self.say(f"t = {t_ctrl:5.1f} s: {label}")
-                label_prev = label
-            self._send_command(cmd, float(x_local[3]))
-            send_wall = self._last_sp_wall
-            rec.add(t_ctrl, x_local, ref, cmd / scale, None, measured=x_local)
-            self._record(t_ctrl, t_meas, "control", self.vclock.now() - t_meas, send_wall - wall_in)
+            s.check_stop()
+            stale_s = stale_limit_s(o.stale_s, s.vclock.rate)
+            if not wait_for_sample(
+                s, t0 + k * dt, tol, stale_s, "the excitation", watch_drain=False
+            ):
+                raise self._stale_abort(s, k * dt, t0, stale_s)
+            sample = s.local_state()
+            if sample is None:  # cannot happen: wait_for_sample saw the messages
+                continue
+            k = max(k, math.floor((sample.t_meas - t0 + tol) / dt))  # late: newest grid sample
+            if k >= n_steps:  # (the schedule is on the vehicle's clock)
+                break
+            self._check_box(s, box, sample.x_local, k * dt)
+            label_prev = self._send_step(s, rec, box, sample, k * dt, label_prev)
             k += 1
         return rec, "excitation complete"
+
+    def _log_meta(self, s: Session, t0_vehicle_s: float) -> dict[str, Any]:
+        sc, o = self.sc, self.opts
+        return log_meta(
+            sc,
+            "identify-flight",
+            source="mavlink",
+            input_scale=[float(v) for v in sc.controller_vehicle.input_scale],
+            connect=o.connect,
+            dialect=s.dialect.name,
+            frame=o.frame,
+            origin="local",
+            excitation=self.plan.as_dict(),
+            t0_vehicle_s=t0_vehicle_s,
+        )
+
+    def _stale_abort(
+        self, s: Session, t_s: float, t0_vehicle_s: float, stale_s: float
+    ) -> ExcitationAbortedError:
+        """Stale telemetry: hold zero velocity now; the error that aborts the excitation."""
+        o = self.opts
+        s.send_hold()
+        age = s.vnow() - (s.sample_time() or t0_vehicle_s)
+        rate = s.vclock.rate
+        return ExcitationAbortedError(
+            f"telemetry is {age:.2f} s old (> --stale {o.stale_s:g} s"
+            + (f", {stale_s:.2f} s at x{rate:.3g}" if stale_s > o.stale_s else "")
+            + f") at t = {t_s:.1f} s of the excitation: aborted; holding zero "
+            "velocity, then " + o.on_exit + s.rejected_note()
+        )
+
+    def _check_box(self, s: Session, box: _Box, x_local: Array, t_s: float) -> None:
+        """Leaving the box: hold zero velocity now and abort (ExcitationAbortedError)."""
+        breach = box.fence.check_points(x_local[None, :3], [t_s]).first_breach
+        if breach is None:
+            return
+        s.send_hold()
+        self.fence.report["breach"] = {"kind": "the measured position", **breach.as_dict()}
+        axis = breach.bound[0] if breach.bound[0] in "xy" else "z"
+        off = breach.value_m if axis != "z" else breach.value_m - float(box.p0[2])
+        raise ExcitationAbortedError(
+            f"the vehicle left the +/-{self.plan.box_m:g} m box ({axis} {off:+.2f} m from the "
+            f"start, local ENU) at t = {t_s:.1f} s of the excitation: "
+            f"{breach.describe('local ENU')}; aborted; holding zero velocity, then "
+            f"{self.opts.on_exit}"
+        )
+
+    def _send_step(
+        self,
+        s: Session,
+        rec: LogRecorder,
+        box: _Box,
+        sample: TelemetrySample,
+        t_s: float,
+        label_prev: str,
+    ) -> str:
+        """Send the schedule's setpoint for ``t_s``, log it; returns the phase label."""
+        cmd, label = self.plan.command_at(t_s)
+        if label != label_prev:
+            self.say(f"t = {t_s:5.1f} s: {label}")
+        x_local = sample.x_local
+        s.send_command(cmd, float(x_local[3]))
+        scale = np.asarray(self.sc.controller_vehicle.input_scale, dtype=float)
+        rec.add(t_s, x_local, box.reference, cmd / scale, None, measured=x_local)
+        age = s.vnow() - sample.t_meas
+        self.record(s, t_s, sample.t_meas, "control", age, s.last_sp_wall - sample.wall_in)
+        return label
+
+
+@dataclass(frozen=True)
+class _Box:
+    """The excitation's box around its start: start point p0 (local ENU, m), the fence, and
+    the logged reference (the start pose at rest)."""
+
+    p0: Array
+    fence: fz.Fence
+    reference: Array
+
+    @classmethod
+    def around(cls, x_local: Array, box_m: float) -> _Box:
+        p0 = np.asarray(x_local[:3], dtype=float).copy()
+        ref = np.concatenate([p0, [float(x_local[3])], np.zeros(4)])
+        return cls(p0, excitation_fence(p0, box_m), ref)

@@ -43,17 +43,17 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import minimize_scalar
-from scipy.signal import lfilter
+
+from identify.output_error import OutputErrorProblem, best_tau, segments_of
+from rti_nmpc.errors import RtiNmpcError
 
 Array = NDArray[np.float64]
 
 AXES = ("u", "v", "w", "r")
 UNITS = ("m/s", "m/s", "m/s", "rad/s")
-AXIS_NAMES = ("forward", "lateral (left)", "vertical (up)", "yaw rate (CCW)")
 
 
-class IdentifyError(ValueError):
+class IdentifyError(RtiNmpcError, ValueError):
     """The data cannot be used for identification (the message says why and what to do)."""
 
 
@@ -198,179 +198,6 @@ class AxisFit:
         }
 
 
-def segments_of(mask: NDArray[np.bool_], min_len: int) -> list[tuple[int, int]]:
-    """Inclusive index ranges ``(s, e)`` of the runs of True in ``mask``, ``min_len`` or longer."""
-    m = np.asarray(mask, dtype=bool)
-    if m.size == 0:
-        return []
-    d = np.diff(np.concatenate(([0], m.astype(np.int8), [0])))
-    starts = np.flatnonzero(d == 1)
-    ends = np.flatnonzero(d == -1) - 1
-    return [(int(s), int(e)) for s, e in zip(starts, ends, strict=True) if e - s + 1 >= min_len]
-
-
-class _Problem:
-    """Output-error cost of one axis for given (tau, delay), K and initial states eliminated."""
-
-    def __init__(
-        self, u: Array, y: Array, segs: list[tuple[int, int]], dt: float, m_max: int
-    ) -> None:
-        self.u, self.y, self.segs, self.dt = u, y, segs, dt
-        self.n_grid = y.size
-        # Every candidate delay is scored on the same samples: from m_max + 1 samples into a
-        # segment (where the delayed command is known for any delay up to m_max samples) to
-        # one past its end. Otherwise the window would shift with the delay and the cost would
-        # jump at every whole sample.
-        self.m_max = int(m_max)
-        self.evaluations = 0
-        # per segment: scored window [s0, j_end], its measurement mask and masked values
-        self._windows: list[tuple[int, int, NDArray[np.bool_], Array, bool]] = []
-        for s, e in segs:
-            s0 = s + self.m_max + 1
-            j_end = min(e + 1, self.n_grid - 1)
-            if j_end - s0 < 3:
-                continue
-            ys = y[s0 : j_end + 1]
-            mk = np.isfinite(ys)
-            self._windows.append((s0, j_end, mk, ys[mk], bool(mk.all())))
-
-    def _coefficients(self, tau: float, delay: float) -> tuple[int, float, float, float]:
-        dt = self.dt
-        q = delay / dt
-        m = math.floor(q + 1e-9)
-        if m > self.m_max:
-            raise ValueError(f"delay {delay:g} s is beyond the prepared window")
-        f = max(0.0, q - m)
-        a = math.exp(-dt / tau)
-        a1 = math.exp(-(1.0 - f) * dt / tau)
-        return m, a, 1.0 - a1, a1 - a
-
-    def _response(self, s0: int, j_end: int, m: int, a: float, c1: float, c2: float) -> Array:
-        """Unit-gain response on [s0, j_end] from a zero state at s0:
-        v[j+1] = a v[j] + c1 u[j-m] + c2 u[j-m-1]."""
-        w = c1 * self.u[s0 - m : j_end - m]
-        if c2 != 0.0:
-            w = w + c2 * self.u[s0 - m - 1 : j_end - m - 1]
-        x = np.empty(j_end - s0 + 1)
-        x[0] = 0.0
-        x[1:] = lfilter([1.0], [1.0, -a], w)
-        return x
-
-    @staticmethod
-    def _basis(a: float, n: int) -> Array:
-        b = np.empty(n)
-        b[0] = 1.0
-        b[1:] = np.cumprod(np.full(n - 1, a))
-        return b
-
-    def _pieces(
-        self, tau: float, delay: float
-    ) -> list[tuple[int, Array, Array, Array, NDArray[np.bool_]]]:
-        """Per segment: (first index, unit-gain response x, initial-state basis b, y, mask)."""
-        m, a, c1, c2 = self._coefficients(tau, delay)
-        out = []
-        for s0, j_end, mk, _, _ in self._windows:
-            x = self._response(s0, j_end, m, a, c1, c2)
-            out.append((s0, x, self._basis(a, x.size), self.y[s0 : j_end + 1], mk))
-        return out
-
-    def solve(self, tau: float, delay: float) -> tuple[float, float, int]:
-        """(SSE, K, n) at (tau, delay) with K and the initial velocities at their optimum."""
-        self.evaluations += 1
-        m, a, c1, c2 = self._coefficients(tau, delay)
-        sxx = sxy = syy = 0.0
-        n = 0
-        for s0, j_end, mk, ym, full in self._windows:
-            if ym.size < 3:
-                continue
-            x = self._response(s0, j_end, m, a, c1, c2)
-            b = self._basis(a, x.size)
-            if not full:
-                x, b = x[mk], b[mk]
-            bb = float(b @ b)
-            xb, yb = float(x @ b), float(ym @ b)
-            sxx += float(x @ x) - xb * xb / bb
-            sxy += float(x @ ym) - xb * yb / bb
-            syy += float(ym @ ym) - yb * yb / bb
-            n += ym.size
-        if n == 0 or sxx <= 1e-300:
-            return math.inf, math.nan, n
-        k = sxy / sxx
-        return max(0.0, syy - k * sxy), k, n
-
-    def mse(self, tau: float, delay: float) -> float:
-        sse, _, n = self.solve(tau, delay)
-        return sse / n if n else math.inf
-
-    def simulate(self, k: float, tau: float, delay: float) -> tuple[Array, Array]:
-        """(simulated response on the grid (NaN where not modelled), initial velocities)."""
-        sim = np.full(self.n_grid, np.nan)
-        v0s = []
-        for s0, x, b, ys, mk in self._pieces(tau, delay):
-            bm = b[mk]
-            bb = float(bm @ bm)
-            v0 = float((ys[mk] - k * x[mk]) @ bm) / bb if bb > 0 else 0.0
-            v0s.append(v0)
-            sim[s0 : s0 + x.size] = k * x + v0 * b
-        return sim, np.asarray(v0s)
-
-    def jacobian_sd(
-        self,
-        k: float,
-        tau: float,
-        delay: float,
-        sse: float,
-        with_delay: bool,
-        inflation: float = 1.0,
-    ) -> tuple[float, float, float]:
-        """Standard deviations of (K, tau, delay) from the Gauss-Newton covariance.
-
-        The initial velocities are nuisance parameters (columns of their own); the delay is a
-        parameter only when it was searched (``with_delay``; else its sd is NaN). ``inflation``
-        multiplies the result (correlated residuals, see :func:`ar1_inflation`)."""
-        v0 = {s0: (x, b, mk) for s0, x, b, _, mk in self._pieces(tau, delay)}
-        h_t = tau * 1e-4
-        h_d = max(1e-5, self.dt * 1e-3)
-        variants = [(tau + h_t, delay), (tau - h_t, delay)]
-        if with_delay:
-            variants += [(tau, delay + h_d), (tau, max(0.0, delay - h_d))]
-
-        def response(tau_: float, d_: float) -> Array:
-            out = np.full(self.n_grid, np.nan)
-            for s0, x, _b, _, _ in self._pieces(tau_, d_):
-                out[s0 : s0 + x.size] = x
-            return out
-
-        base = response(tau, delay)
-        sims = [response(*v) for v in variants]
-        mask = np.isfinite(self.y) & np.isfinite(base)
-        for s_ in sims:
-            mask &= np.isfinite(s_)
-        # initial-state columns: a^(j - s0) on each segment
-        blocks = []
-        for s0, (x, b, _) in v0.items():
-            col = np.zeros(self.n_grid)
-            col[s0 : s0 + x.size] = b
-            blocks.append(col[mask])
-        rows = int(mask.sum())
-        cols = [base[mask], k * (sims[0][mask] - sims[1][mask]) / (2 * h_t)]
-        if with_delay:
-            dd = delay + h_d - max(0.0, delay - h_d)
-            cols.append(k * (sims[2][mask] - sims[3][mask]) / dd)
-        jac = np.column_stack(cols + blocks)
-        p = jac.shape[1]
-        if rows <= p:
-            return math.nan, math.nan, math.nan
-        sigma2 = sse / (rows - p)
-        try:
-            cov = sigma2 * np.linalg.inv(jac.T @ jac)
-        except np.linalg.LinAlgError:
-            return math.nan, math.nan, math.nan
-        d = np.diag(cov)
-        sd = [float(math.sqrt(v)) * inflation if v >= 0 else math.nan for v in d[:3]]
-        return sd[0], sd[1], (sd[2] if with_delay else math.nan)
-
-
 def ar1_inflation(residual: Array) -> tuple[float, float]:
     """(lag-1 autocorrelation rho, sd inflation sqrt((1 + rho) / (1 - rho))) of residuals.
 
@@ -415,28 +242,207 @@ def residual_shift(measured: Array, simulated: Array, dt: float) -> tuple[float,
     return -rd / dd, rd * rd / (dd * rr)
 
 
-def _best_tau(
-    prob: _Problem, delay: float, lo: float, hi: float, grid: int, xatol: float = 1e-6
-) -> tuple[float, float]:
-    """(tau, mse) minimizing the output error at ``delay`` over ``[lo, hi]`` (log scale):
-    a ``grid``-point scan (none if < 3), then bounded Brent to ``xatol`` in log tau."""
-    llo, lhi = math.log(lo), math.log(hi)
-    if grid >= 3:
-        pts = np.linspace(llo, lhi, grid)
-        vals = np.array([prob.mse(math.exp(p), delay) for p in pts])
-        i = int(np.argmin(vals))
-        a_, b_ = pts[max(0, i - 1)], pts[min(grid - 1, i + 1)]
-    else:
-        a_, b_ = llo, lhi
-    if not b_ > a_:
-        return math.exp(a_), prob.mse(math.exp(a_), delay)
-    res = minimize_scalar(
-        lambda p: prob.mse(math.exp(p), delay),
-        bounds=(a_, b_),
-        method="bounded",
-        options={"xatol": xatol},
+def _usable_segments(
+    u_phys: Array, dt: float, cfg: FitSettings, m_max: int
+) -> list[tuple[int, int]] | str:
+    """The stretches of known commands long enough to score (``min_segment_s`` plus the longest
+    delay searched), or why there is none."""
+    min_len = max(5, math.ceil(cfg.min_segment_s / dt - 1e-9))
+    # a stretch of known commands is scored from m_max + 1 samples in to one past its end
+    segs = segments_of(np.isfinite(u_phys), min_len + m_max)
+    if segs:
+        return segs
+    n_known = int(np.isfinite(u_phys).sum())
+    why = (
+        "no sample with a known command"
+        if n_known == 0
+        else f"the known commands ({n_known} samples) come in stretches shorter than "
+        f"{(min_len + m_max) * dt:.3g} s ({cfg.min_segment_s:g} s plus the longest delay "
+        "searched)"
     )
-    return float(math.exp(res.x)), float(res.fun)
+    return f"no usable data: {why}"
+
+
+def _data_summary(
+    tt: Array, u_phys: Array, y: Array, segs: list[tuple[int, int]], m_max: int, dt: float
+) -> dict[str, Any]:
+    """The scored samples' count, span (s), segments, command and response spread (std) and
+    first/last times (s), as :class:`AxisFit` fields."""
+    used = np.zeros(u_phys.size, dtype=bool)
+    for s, e in segs:
+        used[s + m_max + 1 : e + 2] = True
+    used &= np.isfinite(y)
+    n_used = int(used.sum())
+    u_at = np.concatenate([u_phys[s : e + 1] for s, e in segs])
+    return {
+        "samples": n_used,
+        "span_s": n_used * dt,
+        "segments": len(segs),
+        "command_std": float(np.std(u_at)),
+        "response_std": float(np.std(y[used])) if n_used else math.nan,
+        "t_first_s": float(tt[used][0]) if n_used else math.nan,
+        "t_last_s": float(tt[used][-1]) if n_used else math.nan,
+    }
+
+
+def _data_refusal(axis: str, s: dict[str, Any], cfg: FitSettings) -> str | None:
+    """Why the data summary ``s`` cannot be fitted (too few samples, too little excitation),
+    or None."""
+    unit = UNITS[AXES.index(axis)]
+    n_used, span = s["samples"], s["span_s"]
+    cmd_std, resp_std = s["command_std"], s["response_std"]
+    if n_used < cfg.min_samples or span < cfg.min_span_s:
+        return (
+            f"too few samples: {n_used} ({span:.1f} s) with a known command and a "
+            f"measurement; need at least {cfg.min_samples} and {cfg.min_span_s:g} s"
+        )
+    if not cmd_std >= cfg.min_command_std:
+        return (
+            f"too little excitation: the {axis} command barely varies (std "
+            f"{cmd_std:.3g} {unit} < {cfg.min_command_std:g}); fly steps or a doublet on {axis}"
+        )
+    if not resp_std >= cfg.min_response_std:
+        return (
+            f"too little excitation: the measured {axis} barely varies (std "
+            f"{resp_std:.3g} {unit} < {cfg.min_response_std:g}) although the command does; "
+            "was the vehicle obeying the setpoints (mode, armed, airborne)?"
+        )
+    return None
+
+
+def _search_delay(
+    prob: OutputErrorProblem, dt: float, m_max: int, tau_lo: float, tau_hi: float
+) -> tuple[float, float]:
+    """(delay s, tau s) of least output error: every ``stride`` grid steps (at most ~25
+    delays), then refined between the best one's neighbours, tau polished at the end."""
+    stride = max(1, math.ceil(m_max / 25))
+    coarse = []  # (delay, tau, mse)
+    for m in [*range(0, m_max + 1, stride), *([m_max] if m_max % stride else [])]:
+        tau_m, f = best_tau(prob, m * dt, tau_lo, tau_hi, 13, 1e-3)
+        coarse.append((m * dt, tau_m, f))
+    ib = min(range(len(coarse)), key=lambda j: coarse[j][2])
+    best = (coarse[ib][2], coarse[ib][0], coarse[ib][1])
+    _, d0, tau0 = best
+    d_lo, d_hi = max(0.0, d0 - stride * dt), min(m_max * dt, d0 + stride * dt)
+    if d_hi > d_lo:
+        # tau trades off against the delay: bracket it by the neighbours' best taus
+        near = [coarse[j][1] for j in (ib - 1, ib, ib + 1) if 0 <= j < len(coarse)]
+        t_lo, t_hi = max(tau_lo, min(near) / 1.5), min(tau_hi, max(near) * 1.5)
+        from scipy.optimize import minimize_scalar  # lazy: `rti-nmpc --help` stays fast
+
+        res = minimize_scalar(
+            lambda d: best_tau(prob, d, t_lo, t_hi, 0, 1e-4)[1],
+            bounds=(d_lo, d_hi),
+            method="bounded",
+            options={"xatol": 1e-4 * max(dt, 1e-3)},
+        )
+        d1 = float(res.x)
+        tau1, f1 = best_tau(prob, d1, t_lo, t_hi, 0, 1e-4)
+        delay, tau = (d1, tau1) if f1 <= best[0] else (d0, tau0)
+    else:
+        delay, tau = d0, tau0
+    # polish tau at the chosen delay
+    tau, _ = best_tau(prob, delay, max(tau_lo, tau / 1.1), min(tau_hi, tau * 1.1), 0)
+    return delay, tau
+
+
+def _fit_numbers(
+    prob: OutputErrorProblem, y: Array, dt: float, tau: float, delay: float, with_delay: bool
+) -> dict[str, Any]:
+    """K at (tau, delay), its simulated response and the figures of merit (R^2, rms, the
+    residuals' autocorrelation and shift, the standard deviations) as :class:`AxisFit` fields."""
+    sse, k, n = prob.solve(tau, delay)
+    sim, _ = prob.simulate(k, tau, delay)
+    res_mask = np.isfinite(sim) & np.isfinite(y)
+    yr = y[res_mask]
+    sst = float(np.sum((yr - yr.mean()) ** 2)) if yr.size else 0.0
+    r2 = 1.0 - sse / sst if sst > 0 else math.nan
+    rms = math.sqrt(sse / n) if n else math.nan
+    rho, infl = ar1_inflation(y - sim)
+    shift, share = residual_shift(y, sim, dt)
+    k_sd, tau_sd, delay_sd = prob.jacobian_sd(k, tau, delay, sse, with_delay, infl)
+    return {
+        "residual_shift_s": float(shift),
+        "shift_share": float(share),
+        "gain": float(k),
+        "tau_s": float(tau),
+        "delay_s": float(delay),
+        "gain_sd": k_sd,
+        "tau_sd": tau_sd,
+        "delay_sd": delay_sd,
+        "residual_rho": rho,
+        "r2": float(r2),
+        "rms": float(rms),
+        "simulated": sim,
+    }
+
+
+def _shift_refusal(
+    cfg: FitSettings, f: dict[str, Any], dt: float, delay_at_max: bool
+) -> str | None:
+    """Why the residuals of the fit ``f`` are structured (a time shift beyond
+    ``max_shift_s``), or None."""
+    shift, share, delay = f["residual_shift_s"], f["shift_share"], f["delay_s"]
+    max_shift = cfg.max_shift_s if cfg.max_shift_s is not None else math.inf
+    if not (math.isfinite(shift) and abs(shift) > max_shift and share >= 0.02):
+        return None
+    lags = shift > 0
+    bound = (
+        " at the search bound"
+        if (cfg.delay_s is None and delay <= 0.5 * dt) or delay_at_max
+        else ""
+    )
+    why = (
+        "the first-order-plus-delay model does not describe this axis, or the search "
+        "ended in a wrong minimum (try --delay)"
+        if lags
+        else "a physical response cannot lead its command: the command's and the "
+        "response's clocks disagree (setpoints stamped late, e.g. on a loaded host at a "
+        "high speed-up), or the log's setpoints are not the ones the vehicle obeyed"
+    )
+    return (
+        f"structured residuals: the measured response {'lags' if lags else 'leads'} "
+        f"the fitted one by {abs(shift):.3f} s ({100 * share:.0f} % of the residual is "
+        f"that shift; more than --max-shift {max_shift:g} s) with the delay "
+        f"{delay:.3f} s{bound}: {why}"
+    )
+
+
+def _fit_refusal(
+    cfg: FitSettings, f: dict[str, Any], dt: float, tau_lo: float, tau_hi: float
+) -> str | None:
+    """Why the fit ``f`` is not accepted (tau at a bound, K not positive, the delay at its
+    search limit, structured residuals, a poor R^2), or None."""
+    tau, k, delay, r2 = f["tau_s"], f["gain"], f["delay_s"], f["r2"]
+    delay_at_max = (
+        cfg.delay_s is None and cfg.max_delay_s > 0 and delay >= cfg.max_delay_s - 0.5 * dt
+    )
+    if tau <= tau_lo * 1.02 or tau >= tau_hi / 1.02:
+        return (
+            f"no first-order fit: tau = {tau:.3g} s is at the search bound "
+            f"[{tau_lo:.3g}, {tau_hi:.3g}] s"
+        )
+    if not k > 0:
+        return (
+            f"the gain K = {k:.3g} is not positive: the response opposes the command "
+            "(check the log's frames and axes)"
+        )
+    if delay_at_max:
+        return (
+            f"the delay ended at the search limit ({cfg.max_delay_s:g} s, --max-delay): "
+            "the response lags more than searched, or the command and the response do not "
+            "belong together; raise --max-delay or give --delay"
+        )
+    shifted = _shift_refusal(cfg, f, dt, delay_at_max)
+    if shifted is not None:
+        return shifted
+    if not r2 >= cfg.min_r2:
+        return (
+            f"poor fit: R^2 = {r2:.3f} < {cfg.min_r2:g} (--min-r2; the response is not "
+            "explained by a first-order lag of the command: noise, disturbances or setpoints "
+            "not obeyed); its K, tau and delay are not to be trusted"
+        )
+    return None
 
 
 def fit_axis(
@@ -455,190 +461,33 @@ def fit_axis(
     where missing), both on the uniform grid ``t`` of period ``dt``.
     """
     cfg = settings if settings is not None else FitSettings()
-    unit = UNITS[AXES.index(axis)]
     u_phys = np.asarray(command, dtype=float)
     y = np.asarray(measured, dtype=float)
     tt = np.asarray(t, dtype=float)
     d_max = cfg.max_delay_s if cfg.delay_s is None else cfg.delay_s
     m_max = max(0, math.floor(d_max / dt + 1e-9))
-    min_len = max(5, math.ceil(cfg.min_segment_s / dt - 1e-9))
-    # a stretch of known commands is scored from m_max + 1 samples in to one past its end
-    segs = segments_of(np.isfinite(u_phys), min_len + m_max)
     base: dict[str, Any] = {"axis": axis, "input_scale": float(input_scale)}
-    if not segs:
-        n_known = int(np.isfinite(u_phys).sum())
-        why = (
-            "no sample with a known command"
-            if n_known == 0
-            else f"the known commands ({n_known} samples) come in stretches shorter than "
-            f"{(min_len + m_max) * dt:.3g} s ({cfg.min_segment_s:g} s plus the longest delay "
-            "searched)"
-        )
-        return AxisFit(ok=False, reason=f"no usable data: {why}", **base)
-    used = np.zeros(u_phys.size, dtype=bool)
-    for s, e in segs:
-        used[s + m_max + 1 : e + 2] = True
-    used &= np.isfinite(y)
-    n_used = int(used.sum())
-    span = n_used * dt
-    u_at = np.concatenate([u_phys[s : e + 1] for s, e in segs])
-    cmd_std = float(np.std(u_at))
-    resp_std = float(np.std(y[used])) if n_used else math.nan
-    base.update(
-        samples=n_used,
-        span_s=span,
-        segments=len(segs),
-        command_std=cmd_std,
-        response_std=resp_std,
-        t_first_s=float(tt[used][0]) if n_used else math.nan,
-        t_last_s=float(tt[used][-1]) if n_used else math.nan,
-    )
-    if n_used < cfg.min_samples or span < cfg.min_span_s:
-        return AxisFit(
-            ok=False,
-            reason=f"too few samples: {n_used} ({span:.1f} s) with a known command and a "
-            f"measurement; need at least {cfg.min_samples} and {cfg.min_span_s:g} s",
-            **base,
-        )
-    if not cmd_std >= cfg.min_command_std:
-        return AxisFit(
-            ok=False,
-            reason=f"too little excitation: the {axis} command barely varies (std "
-            f"{cmd_std:.3g} {unit} < {cfg.min_command_std:g}); fly steps or a doublet on {axis}",
-            **base,
-        )
-    if not resp_std >= cfg.min_response_std:
-        return AxisFit(
-            ok=False,
-            reason=f"too little excitation: the measured {axis} barely varies (std "
-            f"{resp_std:.3g} {unit} < {cfg.min_response_std:g}) although the command does; "
-            "was the vehicle obeying the setpoints (mode, armed, airborne)?",
-            **base,
-        )
-    u = u_phys / float(input_scale)
-    prob = _Problem(u, y, segs, dt, m_max)
+    segs = _usable_segments(u_phys, dt, cfg, m_max)
+    if isinstance(segs, str):
+        return AxisFit(ok=False, reason=segs, **base)
+    base.update(_data_summary(tt, u_phys, y, segs, m_max, dt))
+    why = _data_refusal(axis, base, cfg)
+    if why is not None:
+        return AxisFit(ok=False, reason=why, **base)
+    prob = OutputErrorProblem(u_phys / float(input_scale), y, segs, dt, m_max)
     tau_lo = max(cfg.tau_min_s, dt / 5.0)
     tau_hi = cfg.tau_max_s
-    notes: list[str] = []
     if cfg.delay_s is not None:
         delay = float(cfg.delay_s)
-        tau, _ = _best_tau(prob, delay, tau_lo, tau_hi, 17)
+        tau, _ = best_tau(prob, delay, tau_lo, tau_hi, 17)
     else:
-        # coarse: every `stride` grid steps (at most ~25 delays), then refined in between
-        stride = max(1, math.ceil(m_max / 25))
-        coarse = []  # (delay, tau, mse)
-        for m in [*range(0, m_max + 1, stride), *([m_max] if m_max % stride else [])]:
-            tau_m, f = _best_tau(prob, m * dt, tau_lo, tau_hi, 13, 1e-3)
-            coarse.append((m * dt, tau_m, f))
-        ib = min(range(len(coarse)), key=lambda j: coarse[j][2])
-        best = (coarse[ib][2], coarse[ib][0], coarse[ib][1])
-        _, d0, tau0 = best
-        d_lo, d_hi = max(0.0, d0 - stride * dt), min(m_max * dt, d0 + stride * dt)
-        if d_hi > d_lo:
-            # tau trades off against the delay: bracket it by the neighbours' best taus
-            near = [coarse[j][1] for j in (ib - 1, ib, ib + 1) if 0 <= j < len(coarse)]
-            t_lo, t_hi = max(tau_lo, min(near) / 1.5), min(tau_hi, max(near) * 1.5)
-            res = minimize_scalar(
-                lambda d: _best_tau(prob, d, t_lo, t_hi, 0, 1e-4)[1],
-                bounds=(d_lo, d_hi),
-                method="bounded",
-                options={"xatol": 1e-4 * max(dt, 1e-3)},
-            )
-            d1 = float(res.x)
-            tau1, f1 = _best_tau(prob, d1, t_lo, t_hi, 0, 1e-4)
-            delay, tau = (d1, tau1) if f1 <= best[0] else (d0, tau0)
-        else:
-            delay, tau = d0, tau0
-        # polish tau at the chosen delay
-        tau, _ = _best_tau(prob, delay, max(tau_lo, tau / 1.1), min(tau_hi, tau * 1.1), 0)
-    delay_at_max = (
-        cfg.delay_s is None and cfg.max_delay_s > 0 and delay >= cfg.max_delay_s - 0.5 * dt
-    )
-    sse, k, n = prob.solve(tau, delay)
-    sim, _ = prob.simulate(k, tau, delay)
-    res_mask = np.isfinite(sim) & np.isfinite(y)
-    yr = y[res_mask]
-    sst = float(np.sum((yr - yr.mean()) ** 2)) if yr.size else 0.0
-    r2 = 1.0 - sse / sst if sst > 0 else math.nan
-    rms = math.sqrt(sse / n) if n else math.nan
-    rho, infl = ar1_inflation(y - sim)
-    shift, share = residual_shift(y, sim, dt)
-    k_sd, tau_sd, delay_sd = prob.jacobian_sd(k, tau, delay, sse, cfg.delay_s is None, infl)
-    base.update(
-        residual_shift_s=float(shift),
-        shift_share=float(share),
-    )
-    base.update(
-        gain=float(k),
-        tau_s=float(tau),
-        delay_s=float(delay),
-        gain_sd=k_sd,
-        tau_sd=tau_sd,
-        delay_sd=delay_sd,
-        residual_rho=rho,
-        r2=float(r2),
-        rms=float(rms),
-        simulated=sim,
-    )
-    if tau <= tau_lo * 1.02 or tau >= tau_hi / 1.02:
-        return AxisFit(
-            ok=False,
-            reason=f"no first-order fit: tau = {tau:.3g} s is at the search bound "
-            f"[{tau_lo:.3g}, {tau_hi:.3g}] s",
-            notes=tuple(notes),
-            **base,
-        )
-    if not k > 0:
-        return AxisFit(
-            ok=False,
-            reason=f"the gain K = {k:.3g} is not positive: the response opposes the command "
-            "(check the log's frames and axes)",
-            notes=tuple(notes),
-            **base,
-        )
-    if delay_at_max:
-        return AxisFit(
-            ok=False,
-            reason=f"the delay ended at the search limit ({cfg.max_delay_s:g} s, --max-delay): "
-            "the response lags more than searched, or the command and the response do not "
-            "belong together; raise --max-delay or give --delay",
-            notes=tuple(notes),
-            **base,
-        )
-    max_shift = cfg.max_shift_s if cfg.max_shift_s is not None else math.inf
-    if math.isfinite(shift) and abs(shift) > max_shift and share >= 0.02:
-        lags = shift > 0
-        bound = (
-            " at the search bound"
-            if (cfg.delay_s is None and delay <= 0.5 * dt) or delay_at_max
-            else ""
-        )
-        why = (
-            "the first-order-plus-delay model does not describe this axis, or the search "
-            "ended in a wrong minimum (try --delay)"
-            if lags
-            else "a physical response cannot lead its command: the command's and the "
-            "response's clocks disagree (setpoints stamped late, e.g. on a loaded host at a "
-            "high speed-up), or the log's setpoints are not the ones the vehicle obeyed"
-        )
-        return AxisFit(
-            ok=False,
-            reason=f"structured residuals: the measured response {'lags' if lags else 'leads'} "
-            f"the fitted one by {abs(shift):.3f} s ({100 * share:.0f} % of the residual is "
-            f"that shift; more than --max-shift {max_shift:g} s) with the delay "
-            f"{delay:.3f} s{bound}: {why}",
-            notes=tuple(notes),
-            **base,
-        )
-    if not r2 >= cfg.min_r2:
-        return AxisFit(
-            ok=False,
-            reason=f"poor fit: R^2 = {r2:.3f} < {cfg.min_r2:g} (--min-r2; the response is not "
-            "explained by a first-order lag of the command: noise, disturbances or setpoints "
-            "not obeyed); its K, tau and delay are not to be trusted",
-            notes=tuple(notes),
-            **base,
-        )
+        delay, tau = _search_delay(prob, dt, m_max, tau_lo, tau_hi)
+    base.update(_fit_numbers(prob, y, dt, tau, delay, cfg.delay_s is None))
+    why = _fit_refusal(cfg, base, dt, tau_lo, tau_hi)
+    if why is not None:
+        return AxisFit(ok=False, reason=why, **base)
+    notes: list[str] = []
+    rho, r2 = base["residual_rho"], base["r2"]
     if math.isfinite(rho) and rho > 0.9 and r2 < 0.95:
         notes.append(
             f"WARNING: structured residuals (lag-1 autocorrelation {rho:.2f}, R^2 {r2:.3f}): "

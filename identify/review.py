@@ -9,12 +9,13 @@ time per axis, SPEC section 1) is driven by the logged commands and drawn over t
 with its RMS error per axis in the panel title: the check that an identified vehicle file
 describes the flight.
 
-The logs are read by the identification's readers (:mod:`identify.logs`,
-:mod:`identify.dataflash`, :mod:`identify.ulog`), so the review shows exactly
-the commands and measurements the fit uses, on the autopilot's clock; the time axis counts from
-the log's first measurement. matplotlib is imported only when drawing.
+The logs are read by the identification's readers (:mod:`identify.tlog`,
+:mod:`identify.simlog`, :mod:`identify.dataflash`, :mod:`identify.ulog`), so the review shows
+exactly the commands and measurements the fit uses, on the autopilot's clock; the time axis
+counts from the log's first measurement. matplotlib is imported only when drawing.
 
-Registered in :data:`sim.cli.FLIGHT_REVIEW` (the simulator never imports the bridge).
+The front door (``cli.main``) hands :func:`plot_command` to sim's ``plot`` (the simulator
+never imports the bridge or identify).
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ from numpy.typing import NDArray
 
 from bridge import dialect as dl
 from identify.fit import AXES, UNITS, UniformData
-from identify.logs import LogError, Recording, read_csv, read_npz, resample
+from identify.recording import LogError, Recording, resample
+from identify.simlog import read_csv, read_npz
 
 Array = NDArray[np.float64]
 
@@ -93,6 +95,7 @@ def _commands_or_reported(reader: Any, raw: Any) -> Recording:
 
 
 def review_dataflash(path: str | Path) -> Review:
+    """The review of an ArduPilot DataFlash log (``.bin``)."""
     from identify.dataflash import ned_position, recording_from_raw, scan
 
     raw = scan(path)
@@ -107,6 +110,7 @@ def review_dataflash(path: str | Path) -> Review:
 
 
 def review_ulog(path: str | Path) -> Review:
+    """The review of a PX4 ULog (``.ulg``)."""
     from identify.ulog import nav_state_name, recording_from_raw, scan
 
     raw = scan(path)
@@ -131,8 +135,9 @@ def review_ulog(path: str | Path) -> Review:
 
 
 def review_tlog(path: str | Path, target_system: int | None = None) -> Review:
+    """The review of a MAVLink telemetry log (``.tlog``): positions and heartbeat modes."""
     from bridge.mavlink_io import mavutil_v2
-    from identify.logs import read_tlog
+    from identify.tlog import read_tlog
 
     rec = read_tlog(path, target_system=target_system)
     sysid = rec.info.get("vehicle_system")
@@ -182,7 +187,7 @@ def review_ours(path: str | Path) -> Review:
     """Our .npz (positions, reference, fallbacks) or .csv (commands and measurements only)."""
     p = Path(path)
     if p.suffix.lower() == ".npz":
-        from bridge._simapi import SimLog
+        from sim.log import SimLog
 
         rec = read_npz(p)
         log = SimLog.load(p)
@@ -251,28 +256,8 @@ def model_response(
 
 
 # -- drawing -----------------------------------------------------------------------------------
-def draw(rv: Review, out: Path, vehicle: Any | None = None) -> tuple[Path, list[str]]:
-    """Draw and save the review figure; returns (path, one summary line per model axis)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Patch
-
-    data = rv.data
-    firsts = [float(np.min(m[0])) for m in rv.rec.meas if m[0].size]
-    t_ref = min(firsts) if firsts else float(data.t[0])
-    fig = plt.figure(figsize=(11, 15))
-    gs = fig.add_gridspec(6, 2, height_ratios=[2.2, 1, 1, 1, 1, 1], hspace=0.45, wspace=0.25)
-    ax_xy = fig.add_subplot(gs[0, 0])
-    ax_alt = fig.add_subplot(gs[0, 1])
-    axes = [fig.add_subplot(gs[i + 1, :]) for i in range(4)]
-    ax_note = fig.add_subplot(gs[5, :])
-    ax_note.axis("off")
-    for ax in axes[1:]:
-        ax.sharex(axes[0])
-    ax_alt.sharex(axes[0])
-
+def _mode_colours(rv: Review) -> dict[str, Any]:
+    """A shading colour per flight mode: green for the one the setpoints act in."""
     colours: dict[str, Any] = {}
     for _, _, name in rv.modes:
         if name not in colours:
@@ -281,12 +266,19 @@ def draw(rv: Review, out: Path, vehicle: Any | None = None) -> tuple[Path, list[
                 if name == rv.flight_mode
                 else OTHER_MODE_COLOURS[(len(colours)) % len(OTHER_MODE_COLOURS)]
             )
+    return colours
 
-    def shade(ax: Any) -> None:
-        for a, b, name in rv.modes:
-            ax.axvspan(a - t_ref, b - t_ref, color=colours[name], alpha=0.15, lw=0)
 
-    # trajectory
+def _shade(ax: Any, rv: Review, colours: dict[str, Any], t_ref: float) -> None:
+    for a, b, name in rv.modes:
+        ax.axvspan(a - t_ref, b - t_ref, color=colours[name], alpha=0.15, lw=0)
+
+
+def _draw_trajectory(
+    ax_xy: Any, ax_alt: Any, rv: Review, colours: dict[str, Any], t_ref: float
+) -> None:
+    """The top view (east/north, m; in the flight mode in green) and the altitude (m) over
+    time (s from ``t_ref``)."""
     if rv.pos_t.size:
         in_mode = np.zeros(rv.pos_t.size, dtype=bool)
         for a, b, name in rv.modes:
@@ -303,7 +295,7 @@ def draw(rv: Review, out: Path, vehicle: Any | None = None) -> tuple[Path, list[
         ax_xy.plot(rv.pos_enu[0, 0], rv.pos_enu[0, 1], "k^", ms=6, label="start")
         ax_xy.set_aspect("equal", adjustable="datalim")
         ax_xy.legend(fontsize=7, loc="best")
-        shade(ax_alt)
+        _shade(ax_alt, rv, colours, t_ref)
         ax_alt.plot(rv.pos_t - t_ref, rv.pos_enu[:, 2], color="k", lw=1.0)
     else:
         ax_xy.text(0.5, 0.5, "no position in the log", ha="center", va="center")
@@ -315,42 +307,50 @@ def draw(rv: Review, out: Path, vehicle: Any | None = None) -> tuple[Path, list[
     ax_alt.set_title("altitude above the origin", fontsize=9)
     ax_alt.grid(alpha=0.3)
 
-    lines: list[str] = []
-    names = ("u forward", "v left", "w up", "r yaw rate (CCW)")
+
+_AXIS_TITLES = ("u forward", "v left", "w up", "r yaw rate (CCW)")
+
+
+def _draw_axis(ax: Any, i: int, rv: Review, t_ref: float, vehicle: Any | None) -> str | None:
+    """Body axis ``i``: measured, commanded and (with ``vehicle``) the model's response; the
+    model's summary line, or None."""
+    data = rv.data
     tg = data.t - t_ref
-    for i, ax in enumerate(axes):
-        shade(ax)
-        mt, my = rv.rec.meas[i]
-        if mt.size:
-            ax.plot(mt - t_ref, my, color="k", lw=0.8, label="measured")
-        ax.step(tg, data.command[:, i], where="post", color="tab:red", lw=1.0, label="commanded")
-        title = names[i]
-        if vehicle is not None and np.isfinite(data.command[:, i]).any():
-            delays = tuple(getattr(vehicle, "delays", (0.0,) * 4))
-            sim = model_response(
-                data,
-                i,
-                float(vehicle.gain[i]),
-                float(vehicle.tau_s[i]),
-                float(delays[i]),
-                float(vehicle.input_scale[i]),
-            )
-            err = sim - data.measured[:, i]
-            ok = np.isfinite(err)
-            rms = float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else math.nan
-            ax.plot(tg, sim, color="tab:blue", lw=1.1, label=f"model ({vehicle.name})")
-            title += (
-                f": model K {vehicle.gain[i]:.3g}, tau {vehicle.tau_s[i]:.3g} s, delay "
-                f"{delays[i]:.3f} s; rms error {rms:.3g} {UNITS[i]}"
-            )
-            lines.append(
-                f"{AXES[i]}: model rms error {rms:.3g} {UNITS[i]} over {int(ok.sum())} samples"
-            )
-        ax.set_title(title, fontsize=9)
-        ax.set_ylabel(UNITS[i])
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, loc="upper right")
-    axes[-1].set_xlabel(f"t [s] from the log's first measurement (autopilot clock {t_ref:.2f} s)")
+    mt, my = rv.rec.meas[i]
+    if mt.size:
+        ax.plot(mt - t_ref, my, color="k", lw=0.8, label="measured")
+    ax.step(tg, data.command[:, i], where="post", color="tab:red", lw=1.0, label="commanded")
+    title = _AXIS_TITLES[i]
+    line = None
+    if vehicle is not None and np.isfinite(data.command[:, i]).any():
+        delays = tuple(getattr(vehicle, "delays", (0.0,) * 4))
+        sim = model_response(
+            data,
+            i,
+            float(vehicle.gain[i]),
+            float(vehicle.tau_s[i]),
+            float(delays[i]),
+            float(vehicle.input_scale[i]),
+        )
+        err = sim - data.measured[:, i]
+        ok = np.isfinite(err)
+        rms = float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else math.nan
+        ax.plot(tg, sim, color="tab:blue", lw=1.1, label=f"model ({vehicle.name})")
+        title += (
+            f": model K {vehicle.gain[i]:.3g}, tau {vehicle.tau_s[i]:.3g} s, delay "
+            f"{delays[i]:.3f} s; rms error {rms:.3g} {UNITS[i]}"
+        )
+        line = f"{AXES[i]}: model rms error {rms:.3g} {UNITS[i]} over {int(ok.sum())} samples"
+    ax.set_title(title, fontsize=9)
+    ax.set_ylabel(UNITS[i])
+    ax.grid(alpha=0.3)
+    return line
+
+
+def _draw_notes(ax_note: Any, rv: Review, colours: dict[str, Any]) -> None:
+    """The flight modes' legend and what the commands and measurements are (and notes)."""
+    from matplotlib.patches import Patch
+
     handles = [Patch(color=c, alpha=0.3, label=n) for n, c in colours.items()]
     if handles:
         ax_note.legend(
@@ -370,6 +370,38 @@ def draw(rv: Review, out: Path, vehicle: Any | None = None) -> tuple[Path, list[
         ]
     )
     ax_note.text(0.0, 0.35, text, fontsize=7, va="top", family="monospace", wrap=True)
+
+
+def draw(rv: Review, out: Path, vehicle: Any | None = None) -> tuple[Path, list[str]]:
+    """Draw and save the review figure; returns (path, one summary line per model axis)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    firsts = [float(np.min(m[0])) for m in rv.rec.meas if m[0].size]
+    t_ref = min(firsts) if firsts else float(rv.data.t[0])
+    fig = plt.figure(figsize=(11, 15))
+    gs = fig.add_gridspec(6, 2, height_ratios=[2.2, 1, 1, 1, 1, 1], hspace=0.45, wspace=0.25)
+    ax_xy = fig.add_subplot(gs[0, 0])
+    ax_alt = fig.add_subplot(gs[0, 1])
+    axes = [fig.add_subplot(gs[i + 1, :]) for i in range(4)]
+    ax_note = fig.add_subplot(gs[5, :])
+    ax_note.axis("off")
+    for ax in axes[1:]:
+        ax.sharex(axes[0])
+    ax_alt.sharex(axes[0])
+    colours = _mode_colours(rv)
+    _draw_trajectory(ax_xy, ax_alt, rv, colours, t_ref)
+    lines: list[str] = []
+    for i, ax in enumerate(axes):
+        _shade(ax, rv, colours, t_ref)
+        line = _draw_axis(ax, i, rv, t_ref, vehicle)
+        if line is not None:
+            lines.append(line)
+    axes[0].legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel(f"t [s] from the log's first measurement (autopilot clock {t_ref:.2f} s)")
+    _draw_notes(ax_note, rv, colours)
     fig.suptitle(f"flight review: {Path(rv.source).name} ({rv.kind})", fontsize=11)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
@@ -379,7 +411,7 @@ def draw(rv: Review, out: Path, vehicle: Any | None = None) -> tuple[Path, list[
 
 def plot_command(args: argparse.Namespace) -> int:
     """``rti-nmpc plot`` of flight logs (see the module docstring); 0, or raises ValueError /
-    OSError (one line, exit 2, in ``sim.cli.main``)."""
+    OSError (one line, exit 2, in the front door ``cli.main``)."""
     vehicle = None
     if getattr(args, "vehicle", None):
         from rti_nmpc import load_vehicle

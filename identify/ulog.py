@@ -2,7 +2,7 @@
 
 The file is read with pyulog (``pip install 'rti-nmpc[ulog]'``; no parser of ours). All times
 are the autopilot's (ULog ``timestamp``, microseconds since boot). The result is the
-:class:`identify.logs.Recording` of the ``.tlog`` reader, so the fit, the report, the
+:class:`identify.recording.Recording` of the ``.tlog`` reader, so the fit, the report, the
 refusals, ``--start/--end`` and ``--axes`` are shared.
 
 Topics read (PX4 v1.14+; checked against the PX4 SIH SITL's logs):
@@ -36,15 +36,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge import frames
-from identify.logs import (
+from identify.recording import (
     LogError,
     Recording,
-    _body_velocity,
-    _check_nonempty,
-    _hold_until,
-    _interp_gapped,
-    _median_interval,
-    _telemetry_period,
+    body_velocity,
+    check_nonempty,
+    hold_until,
+    interp_gapped,
+    median_interval,
+    telemetry_period,
 )
 
 Array = NDArray[np.float64]
@@ -52,7 +52,9 @@ Array = NDArray[np.float64]
 NAV_STATE_OFFBOARD = 14
 ARMING_STATE_ARMED = 2
 OFFBOARD_TIMEOUT_S = 0.5
-#: a setpoint topic logged this sparsely (s) is decimated by the logger (see recording_from_raw)
+#: longest gap between measurements interpolated across (s)
+MAX_GAP_S = 0.5
+#: a setpoint topic logged this sparsely (s) is decimated by the logger (see _redate_decimated)
 DECIMATED_S = 0.15
 NAV_STATE_NAMES = {
     0: "MANUAL",
@@ -124,7 +126,7 @@ def scan(path: str | Path) -> UlogRaw:
     """Read the topics of :data:`TOPICS` with pyulog (one clear error for a damaged file)."""
     pyulog = _pyulog()
     p = Path(path)
-    _check_nonempty(p, "a ULog")
+    check_nonempty(p, "a ULog")
     with p.open("rb") as fh:
         head = fh.read(7)
     if head != b"ULog\x01\x12\x35":
@@ -235,15 +237,38 @@ def valid_intervals(raw: UlogRaw, notes: list[str]) -> list[tuple[float, float]]
     return out
 
 
-def recording_from_raw(
-    raw: UlogRaw, *, setpoints: str = "auto", require_valid: bool = True
-) -> Recording:
-    """The :class:`Recording` of a scanned ULog (see the module docstring)."""
-    src = raw.source
-    notes: list[str] = []
-    if raw.corrupt:
-        notes.append("pyulog reports the file as damaged/truncated: what could be read is used")
-    have = ", ".join(f"{k} x{v}" for k, v in raw.counts.most_common(8)) or "none of them"
+@dataclass
+class _Measured:
+    """The measured streams of a ULog: per axis (u, v, w, r) times (s) and values, the
+    velocity times (s), the ENU heading track (s, rad unwrapped) and the telemetry's label."""
+
+    meas: list[tuple[Array, Array]]
+    t_v: Array
+    yaw_t: Array
+    yaw_enu: Array
+    label: str
+
+
+@dataclass
+class _Setpoints:
+    """One setpoint topic's samples: times (s), NED velocity (m/s) and NED yaw rate (rad/s),
+    NaN where not commanded."""
+
+    topic: str
+    label: str
+    t: Array
+    vel_ned: Array
+    yaw_rate_ned: Array
+
+
+def _holdings(raw: UlogRaw) -> str:
+    return ", ".join(f"{k} x{v}" for k, v in raw.counts.most_common(8)) or "none of them"
+
+
+def _measured(raw: UlogRaw, notes: list[str]) -> _Measured:
+    """vehicle_local_position velocities rotated into the body frame with the heading, the yaw
+    rate from vehicle_angular_velocity; refused without a velocity or a heading."""
+    src, have = raw.source, _holdings(raw)
     if not raw.has("vehicle_local_position", "vx", "vy", "vz"):
         raise LogError(
             f"{src}: no vehicle_local_position (vx, vy, vz): no measured velocity; the log "
@@ -256,70 +281,78 @@ def recording_from_raw(
             f"holds {have}"
         )
     lp = raw.topics["vehicle_local_position"]
-    t_v = lp["t"]
-    order = np.argsort(t_v, kind="stable")
-    t_v = t_v[order]
+    order = np.argsort(lp["t"], kind="stable")
+    t_v = lp["t"][order]
     v_ned = np.column_stack([lp["vx"], lp["vy"], lp["vz"]])[order]
-    max_gap = 0.5
-    body = _body_velocity(t_v, v_ned, yaw_t, yaw_enu, max_gap)
+    body = body_velocity(t_v, v_ned, yaw_t, yaw_enu, MAX_GAP_S)
     meas: list[tuple[Array, Array]] = [(t_v, body[:, 0]), (t_v, body[:, 1]), (t_v, body[:, 2])]
+    label = f"vehicle_local_position + {yaw_label}"
     if raw.has("vehicle_angular_velocity", "xyz[2]"):
         av = raw.topics["vehicle_angular_velocity"]
         meas.append((av["t"], -av["xyz[2]"]))  # FRD z down -> FLU yaw rate CCW
-        r_label = "vehicle_angular_velocity.xyz[2]"
+        label += " + vehicle_angular_velocity.xyz[2]"
     else:
         empty = np.zeros(0)
         meas.append((empty, empty))
-        r_label = ""
         notes.append("no vehicle_angular_velocity: the yaw rate r is not measured")
-    period = _telemetry_period(t_v, max_gap, notes)
+    return _Measured(meas, t_v, yaw_t, yaw_enu, label)
 
-    # --- commands -------------------------------------------------------------------------------
-    if setpoints == "reported":
-        topic = "vehicle_local_position_setpoint"
-        if not raw.has(topic, "vx", "vy", "vz"):
-            raise LogError(f"{src}: --setpoints reported needs {topic}; the log holds {have}")
-        sp = raw.topics[topic]
-        t_sp = sp["t"]
-        vel = np.column_stack([sp["vx"], sp["vy"], sp["vz"]])
-        if raw.has("vehicle_rates_setpoint", "yaw"):
-            rs = raw.topics["vehicle_rates_setpoint"]
-            yr = _interp_gapped(rs["t"], rs["yaw"], t_sp, 0.2)
-        else:
-            yr = np.full(t_sp.size, np.nan)
-        sp_label = (
-            "the controller's setpoints (vehicle_local_position_setpoint + vehicle_rates_setpoint)"
+
+def _reported_setpoints(raw: UlogRaw) -> _Setpoints:
+    """The controller's setpoints: vehicle_local_position_setpoint + vehicle_rates_setpoint."""
+    topic = "vehicle_local_position_setpoint"
+    if not raw.has(topic, "vx", "vy", "vz"):
+        raise LogError(
+            f"{raw.source}: --setpoints reported needs {topic}; the log holds {_holdings(raw)}"
         )
+    sp = raw.topics[topic]
+    t_sp = sp["t"]
+    vel = np.column_stack([sp["vx"], sp["vy"], sp["vz"]])
+    if raw.has("vehicle_rates_setpoint", "yaw"):
+        rs = raw.topics["vehicle_rates_setpoint"]
+        yr = interp_gapped(rs["t"], rs["yaw"], t_sp, 0.2)
     else:
-        topic = "trajectory_setpoint"
-        if not raw.has(topic, "velocity[0]", "velocity[1]", "velocity[2]"):
-            raise LogError(
-                f"{src}: no trajectory_setpoint (velocity): identification needs the velocity "
-                "setpoints of the offboard flight; use --setpoints reported for the "
-                f"controller's own setpoints; the log holds {have}"
+        yr = np.full(t_sp.size, np.nan)
+    label = "the controller's setpoints (vehicle_local_position_setpoint + vehicle_rates_setpoint)"
+    return _Setpoints(topic, label, t_sp, vel, yr)
+
+
+def _trajectory_setpoints(raw: UlogRaw, notes: list[str]) -> _Setpoints:
+    """The offboard setpoints as PX4 received them (trajectory_setpoint); a velocity with a
+    position, or a yaw rate with a yaw angle, is only a feed-forward: not commanded."""
+    topic = "trajectory_setpoint"
+    if not raw.has(topic, "velocity[0]", "velocity[1]", "velocity[2]"):
+        raise LogError(
+            f"{raw.source}: no trajectory_setpoint (velocity): identification needs the velocity "
+            "setpoints of the offboard flight; use --setpoints reported for the "
+            f"controller's own setpoints; the log holds {_holdings(raw)}"
+        )
+    sp = raw.topics[topic]
+    t_sp = sp["t"]
+    vel = _vec(raw, topic, "velocity")
+    yr = sp["yawspeed"] if "yawspeed" in sp else np.full(t_sp.size, np.nan)
+    if "yaw" in sp:  # a yaw-angle setpoint: the yaw rate is only a feed-forward
+        yr = np.where(np.isfinite(sp["yaw"]), np.nan, yr)
+    if "position[0]" in sp:  # a position setpoint: the velocity is only a feed-forward
+        pos_used = np.isfinite(sp["position[0]"]) | np.isfinite(sp["position[2]"])
+        n_pos = sum(
+            int(np.sum(pos_used & (t_sp >= a) & (t_sp < b))) for a, b in valid_intervals(raw, [])
+        )
+        if n_pos:
+            notes.append(
+                f"{n_pos} trajectory_setpoint(s) in OFFBOARD with a position: their "
+                "velocity is a feed-forward, not used"
             )
-        sp = raw.topics[topic]
-        t_sp = sp["t"]
-        vel = _vec(raw, topic, "velocity")
-        yr = sp["yawspeed"] if "yawspeed" in sp else np.full(t_sp.size, np.nan)
-        if "yaw" in sp:  # a yaw-angle setpoint: the yaw rate is only a feed-forward
-            yr = np.where(np.isfinite(sp["yaw"]), np.nan, yr)
-        sp_label = "trajectory_setpoint"
-        if "position[0]" in sp:  # a position setpoint: the velocity is only a feed-forward
-            pos_used = np.isfinite(sp["position[0]"]) | np.isfinite(sp["position[2]"])
-            n_pos = sum(
-                int(np.sum(pos_used & (t_sp >= a) & (t_sp < b)))
-                for a, b in valid_intervals(raw, [])
-            )
-            if n_pos:
-                notes.append(
-                    f"{n_pos} trajectory_setpoint(s) in OFFBOARD with a position: their "
-                    "velocity is a feed-forward, not used"
-                )
-            vel = np.where(pos_used[:, None], np.nan, vel)
-    order = np.argsort(t_sp, kind="stable")
-    t_sp, vel, yr = t_sp[order], vel[order], yr[order]
-    psi_sp = _interp_gapped(yaw_t, yaw_enu, t_sp, max_gap)
+        vel = np.where(pos_used[:, None], np.nan, vel)
+    return _Setpoints(topic, topic, t_sp, vel, yr)
+
+
+def _body_commands(sp: _Setpoints, measured: _Measured, src: str) -> tuple[Array, Array]:
+    """(times, body FLU commands) of the setpoints with a velocity or a yaw rate, rotated into
+    the body frame with the heading at their time; refused when there is none."""
+    order = np.argsort(sp.t, kind="stable")
+    t_sp, vel, yr = sp.t[order], sp.vel_ned[order], sp.yaw_rate_ned[order]
+    psi_sp = interp_gapped(measured.yaw_t, measured.yaw_enu, t_sp, MAX_GAP_S)
     cmd = np.full((t_sp.size, 4), np.nan)
     for i in range(t_sp.size):
         vn, ve, vd = vel[i]
@@ -332,64 +365,92 @@ def recording_from_raw(
     keep = np.isfinite(cmd).any(axis=1)
     if not keep.any():
         raise LogError(
-            f"{src}: {t_sp.size} {topic} message(s), none with a velocity or yaw-rate setpoint"
+            f"{src}: {t_sp.size} {sp.topic} message(s), none with a velocity or yaw-rate setpoint"
         )
-    cmd_t, cmd = t_sp[keep], cmd[keep]
-    sp_period = _median_interval(cmd_t)
+    return t_sp[keep], cmd[keep]
+
+
+def _redate_decimated(
+    cmd_t: Array, cmd: Array, arrivals: Array, sp_period: float, topic: str, notes: list[str]
+) -> Array:
+    """The setpoint times with each change of a decimated stream moved to when it happened.
+
+    PX4's logger writes trajectory_setpoint at most every 200 ms (default profile): a change
+    logged at t_i happened at one of the setpoint messages that arrived in (t_{i-1}, t_i]
+    (offboard_control_mode is published for each, ``arrivals``): their mean time is the unbiased
+    guess (as logged, every change would look late and the delay short); without the arrivals,
+    the midpoint. A fully logged stream has one arrival there: unchanged."""
+    decimated = math.isfinite(sp_period) and sp_period >= DECIMATED_S
+    if not (arrivals.size or decimated) or cmd_t.size <= 1:
+        return cmd_t
+    prev = cmd[:-1]
+    same = np.all((prev == cmd[1:]) | (np.isnan(prev) & np.isnan(cmd[1:])), axis=1)
+    moved = np.flatnonzero(~same) + 1
+    moved = moved[(cmd_t[moved] - cmd_t[moved - 1]) <= 1.5 * sp_period]
+    cmd_t = cmd_t.copy()
+    n_arr = n_mid = 0
+    for i in moved:
+        lo = np.searchsorted(arrivals, cmd_t[i - 1] + 1e-3, side="right")
+        hi = np.searchsorted(arrivals, cmd_t[i] + 1e-3, side="right")
+        if hi > lo:
+            t_new = float(np.mean(arrivals[lo:hi]))
+            n_arr += int(abs(t_new - cmd_t[i]) > 1e-6)
+        elif decimated:
+            t_new = 0.5 * (cmd_t[i - 1] + cmd_t[i])
+            n_mid += 1
+        else:
+            continue
+        cmd_t[i] = t_new
+    if n_arr or n_mid:
+        how = []
+        if n_arr:
+            how.append(
+                f"{n_arr} at the mean arrival time of the setpoint messages "
+                "(offboard_control_mode) between the two logged samples around it"
+            )
+        if n_mid:
+            how.append(f"{n_mid} halfway between the two logged samples around it")
+        notes.append(
+            f"{topic} is logged every {1e3 * sp_period:.0f} ms (PX4's logger rate, not the "
+            f"setpoint rate): of its {moved.size} change(s), {' and '.join(how)}; the .tlog "
+            "of the flight (or logging the topic at full rate) dates them exactly"
+        )
+    return cmd_t
+
+
+def _nav_state_changes(raw: UlogRaw) -> Array:
+    """The times (s) nav_state changes: no setpoint stays in force across one."""
+    st = raw.topics.get("vehicle_status")
+    if st is not None and "nav_state" in st and st["t"].size > 1:
+        return st["t"][1:][np.diff(st["nav_state"]) != 0]
+    return np.zeros(0)
+
+
+def recording_from_raw(
+    raw: UlogRaw, *, setpoints: str = "auto", require_valid: bool = True
+) -> Recording:
+    """The :class:`Recording` of a scanned ULog (see the module docstring)."""
+    src = raw.source
+    notes: list[str] = []
+    if raw.corrupt:
+        notes.append("pyulog reports the file as damaged/truncated: what could be read is used")
+    measured = _measured(raw, notes)
+    period = telemetry_period(measured.t_v, MAX_GAP_S, notes)
+    sp = _reported_setpoints(raw) if setpoints == "reported" else _trajectory_setpoints(raw, notes)
+    cmd_t, cmd = _body_commands(sp, measured, src)
+    sp_period = median_interval(cmd_t)
     arrivals = (
         np.sort(raw.col("offboard_control_mode", "t"))
         if raw.has("offboard_control_mode") and setpoints != "reported"
         else np.zeros(0)
     )
-    decimated = math.isfinite(sp_period) and sp_period >= DECIMATED_S
-    if (arrivals.size or decimated) and cmd_t.size > 1:
-        # PX4's logger writes trajectory_setpoint at most every 200 ms (default profile): a
-        # change logged at t_i happened at one of the setpoint messages that arrived in
-        # (t_{i-1}, t_i] (offboard_control_mode is published for each): their mean time is the
-        # unbiased guess (as logged, every change would look late and the delay short); without
-        # the arrivals, the midpoint. A fully logged stream has one arrival there: unchanged.
-        prev = cmd[:-1]
-        same = np.all((prev == cmd[1:]) | (np.isnan(prev) & np.isnan(cmd[1:])), axis=1)
-        moved = np.flatnonzero(~same) + 1
-        moved = moved[(cmd_t[moved] - cmd_t[moved - 1]) <= 1.5 * sp_period]
-        cmd_t = cmd_t.copy()
-        n_arr = n_mid = 0
-        for i in moved:
-            lo = np.searchsorted(arrivals, cmd_t[i - 1] + 1e-3, side="right")
-            hi = np.searchsorted(arrivals, cmd_t[i] + 1e-3, side="right")
-            if hi > lo:
-                t_new = float(np.mean(arrivals[lo:hi]))
-                n_arr += int(abs(t_new - cmd_t[i]) > 1e-6)
-            elif decimated:
-                t_new = 0.5 * (cmd_t[i - 1] + cmd_t[i])
-                n_mid += 1
-            else:
-                continue
-            cmd_t[i] = t_new
-        if n_arr or n_mid:
-            how = []
-            if n_arr:
-                how.append(
-                    f"{n_arr} at the mean arrival time of the setpoint messages "
-                    "(offboard_control_mode) between the two logged samples around it"
-                )
-            if n_mid:
-                how.append(f"{n_mid} halfway between the two logged samples around it")
-            notes.append(
-                f"{topic} is logged every {1e3 * sp_period:.0f} ms (PX4's logger rate, not the "
-                f"setpoint rate): of its {moved.size} change(s), {' and '.join(how)}; the .tlog "
-                "of the flight (or logging the topic at full rate) dates them exactly"
-            )
+    cmd_t = _redate_decimated(cmd_t, cmd, arrivals, sp_period, sp.topic, notes)
     hold_max = (
         min(OFFBOARD_TIMEOUT_S, max(0.1, 3.0 * sp_period))
         if math.isfinite(sp_period)
         else OFFBOARD_TIMEOUT_S
     )
-    st = raw.topics.get("vehicle_status")
-    change = np.zeros(0)  # nav_state changes: no setpoint stays in force across one
-    if st is not None and "nav_state" in st and st["t"].size > 1:
-        change = st["t"][1:][np.diff(st["nav_state"]) != 0]
-    until = _hold_until(cmd_t, hold_max, change, notes)
+    until = hold_until(cmd_t, hold_max, _nav_state_changes(raw), notes)
     valid = valid_intervals(raw, notes)
     if not valid and require_valid:
         seen = sorted({nav_state_name(int(n)) for n in raw.col("vehicle_status", "nav_state")})
@@ -401,9 +462,9 @@ def recording_from_raw(
         "kind": "ulog",
         "autopilot": "px4",
         "firmware": raw.firmware,
-        "telemetry": f"vehicle_local_position + {yaw_label}" + (f" + {r_label}" if r_label else ""),
+        "telemetry": measured.label,
         "telemetry_period_s": period,
-        "setpoints": sp_label,
+        "setpoints": sp.label,
         "setpoints_used": int(cmd_t.size),
         "setpoint_period_s": sp_period,
         "setpoint_hold_s": hold_max,
@@ -414,13 +475,13 @@ def recording_from_raw(
         cmd_t,
         cmd,
         until,
-        meas,
+        measured.meas,
         valid,
         period_s=period,
         fallback_dt_s=0.02,
         min_dt_s=0.004,
-        grid_t0=float(t_v[0]),
-        max_gap_s=max_gap,
+        grid_t0=float(measured.t_v[0]),
+        max_gap_s=MAX_GAP_S,
         source=src,
         kind="ulog",
         notes=notes,

@@ -302,6 +302,16 @@ class NmpcConfig:
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
     def __post_init__(self) -> None:
+        self._check_problem()
+        self._check_dead_time()
+        self._check_disturbance()
+        self._check_measurement_bounds()
+        self._check_solver()
+        # validate the obstacle parameters eagerly
+        self.obstacle_model()
+
+    def _check_problem(self) -> None:
+        """Horizon, sample period, weights and the input cost's reference."""
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
             raise ConfigError("horizon", self.horizon, "the horizon N must be a whole number >= 1")
         if self.horizon > 500:
@@ -319,6 +329,10 @@ class NmpcConfig:
             raise ConfigError(
                 "input_cost_about", self.input_cost_about, "use 'zero' or 'reference'"
             )
+        self._check_row_and_model()
+
+    def _check_row_and_model(self) -> None:
+        """Input box, LBSC gains, the stability row and its policy, obstacles, RK4 substeps."""
         _positive("u_max", self.u_max)
         _positive("alpha1", self.alpha1)
         _positive("alpha2", self.alpha2)
@@ -336,6 +350,9 @@ class NmpcConfig:
         object.__setattr__(self, "obstacles", obstacles_from_list(self.obstacles))
         if not isinstance(self.model_substeps, int) or not 1 <= self.model_substeps <= 20:
             raise ConfigError("model_substeps", self.model_substeps, "give a whole number in 1..20")
+
+    def _check_dead_time(self) -> None:
+        """``dead_time``: 'auto', 'off' or seconds in [0, 5]."""
         if isinstance(self.dead_time, str):
             if self.dead_time not in ("auto", "off"):
                 raise ConfigError(
@@ -346,6 +363,9 @@ class NmpcConfig:
             if v > 5.0:
                 raise ConfigError("dead_time", v, "a dead time over 5 s is not supported")
             object.__setattr__(self, "dead_time", v)
+
+    def _check_disturbance(self) -> None:
+        """The disturbance estimator's mode, bandwidths, bound, baseline window and lead."""
         if self.disturbance not in ("off", "velocity", "model"):
             raise ConfigError("disturbance", self.disturbance, "use 'off', 'velocity' or 'model'")
         nyquist_4 = 0.5 * math.pi / self.dt_s  # a quarter of the sampling rate, rad/s
@@ -370,6 +390,9 @@ class NmpcConfig:
         if lead > 2.0:
             raise ConfigError("disturbance_lead_s", lead, "a lead over 2 s is not supported")
         object.__setattr__(self, "disturbance_lead_s", lead)
+
+    def _check_measurement_bounds(self) -> None:
+        """The plausibility bounds of a measurement (positive, at most 1e12)."""
         for name in (
             "measurement_max_position_m",
             "measurement_max_yaw_rad",
@@ -382,6 +405,9 @@ class NmpcConfig:
                     name, v, "a bound over 1e12 is not a plausibility check; give at most 1e12"
                 )
             object.__setattr__(self, name, v)
+
+    def _check_solver(self) -> None:
+        """Kernels (numba available when asked for) and the OSQP settings."""
         if self.kernels not in ("auto", "numba", "numpy"):
             raise ConfigError("kernels", self.kernels, "use 'auto', 'numba' or 'numpy'")
         if self.kernels == "numba":
@@ -395,8 +421,6 @@ class NmpcConfig:
                 )
         if not isinstance(self.osqp, OsqpSettings):
             raise ConfigError("osqp", self.osqp, "give an OsqpSettings")
-        # validate the obstacle parameters eagerly
-        self.obstacle_model()
 
     # -- derived ------------------------------------------------------------------------
     @property

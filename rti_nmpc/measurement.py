@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import MeasurementError
 from .kernels import jit_kernel
 
 Array = NDArray[np.float64]
@@ -120,3 +121,13 @@ def measurement_problem(x: Any, t: Any, bounds: Array) -> str | None:
         if abs(v) > b:
             return f"state {name} = {v:.6g} is outside the plausibility bound +-{b:g}"
     return None
+
+
+def require_initial_state(x: Any, t: Any, bounds: Array) -> None:
+    """Raise :class:`~rti_nmpc.errors.MeasurementError` when the first measurement ``x`` at
+    ``t`` s (what ``Controller.initialize`` receives) is not accepted against ``bounds`` (8,)."""
+    problem = measurement_problem(x, t, bounds)
+    if problem is not None:
+        raise MeasurementError(
+            f"initialize: {problem} (bounds: NmpcConfig.measurement_max_*, rti_nmpc.measurement)"
+        )

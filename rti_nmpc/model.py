@@ -23,14 +23,6 @@ NU = 4
 Array = NDArray[np.float64]
 
 
-def rotation(psi: float) -> Array:
-    """R(psi) of SPEC section 1 (body -> inertial for [u, v, w, r]), shape (4, 4)."""
-    c, s = np.cos(psi), np.sin(psi)
-    return np.array(
-        [[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
-    )
-
-
 def dynamics(x: Array, u: Array, s_diag: Array, f_diag: Array) -> Array:
     """Continuous dynamics ``x_dot = f(x, u)`` (SPEC section 1), shape like ``x``."""
     psi = x[..., 3]

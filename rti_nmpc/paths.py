@@ -41,7 +41,7 @@ def _finite(name: str, value: float, positive: bool = False) -> float:
     return v
 
 
-class Path(ABC):
+class ReferencePath(ABC):
     """A path ``S(theta)`` in the inertial frame (m, z up)."""
 
     kind: ClassVar[str] = ""
@@ -71,7 +71,7 @@ def _trig_block(theta: Array, omega: float) -> tuple[Array, Array]:
 
 
 @dataclass(frozen=True)
-class Circle(Path):
+class Circle(ReferencePath):
     """``x = cx + r cos th``, ``y = cy + r sin th``, ``z = cz + a_z cos th`` (tilted circle).
 
     The paper's circle (Appendix F.2) is ``r = 0.5``, centre ``(0, 0, 3)``, ``a_z = -2``.
@@ -111,7 +111,7 @@ class Circle(Path):
 
 
 @dataclass(frozen=True)
-class Sine(Path):
+class Sine(ReferencePath):
     """``x = x0 + th``, ``y = y0 + A sin(w th)``, ``z = z0`` (Appendix F.2: A = 1, w = 1)."""
 
     amplitude_m: float = 1.0
@@ -145,7 +145,7 @@ class Sine(Path):
 
 
 @dataclass(frozen=True)
-class Line(Path):
+class Line(ReferencePath):
     """``S(th) = start + th * direction/|direction|`` (theta is arc length in m)."""
 
     start_m: tuple[float, float, float] = (0.0, -1.0, 1.0)
@@ -172,7 +172,7 @@ class Line(Path):
 
 
 @dataclass(frozen=True)
-class Helix(Path):
+class Helix(ReferencePath):
     """``x = cx + r cos th``, ``y = cy + r sin th``, ``z = cz + pitch th`` (pitch in m/rad)."""
 
     radius_m: float = 1.0
@@ -207,7 +207,7 @@ class Helix(Path):
 
 
 @dataclass(frozen=True)
-class Lemniscate(Path):
+class Lemniscate(ReferencePath):
     """Lemniscate of Gerono (figure eight): ``x = cx + a cos th``, ``y = cy + a/2 sin 2th``."""
 
     half_width_m: float = 1.0
@@ -236,7 +236,7 @@ class Lemniscate(Path):
 
 
 @dataclass(frozen=True)
-class Waypoints(Path):
+class Waypoints(ReferencePath):
     """Smooth interpolating spline through waypoints, parameterized by chord length (m).
 
     Quintic (degree ``min(5, n - 1)``) B-spline through the points, so derivatives up
@@ -283,12 +283,12 @@ class Waypoints(Path):
         return {"kind": self.kind, "points_m": [list(p) for p in self.points_m]}
 
 
-PATH_KINDS: dict[str, type[Path]] = {
+PATH_KINDS: dict[str, type[ReferencePath]] = {
     cls.kind: cls for cls in (Circle, Sine, Line, Helix, Lemniscate, Waypoints)
 }
 
 
-def path_from_mapping(table: Mapping[str, Any]) -> Path:
+def path_from_mapping(table: Mapping[str, Any]) -> ReferencePath:
     """Build a path from ``{kind = "...", <parameters>}``; unknown kind/keys raise ConfigError."""
     kind = table.get("kind")
     if kind not in PATH_KINDS:

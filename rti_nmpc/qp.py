@@ -25,9 +25,10 @@ import osqp
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from . import kernels
+from . import rti_kernels
 from .config import OsqpSettings
 from .model import NU, NX
+from .packs import QpBounds, QpScaling, QpWorkspace
 
 Array = NDArray[np.float64]
 INF = 1e30  # OSQP_INFTY
@@ -91,7 +92,27 @@ class ShootingQp:
         self.m = self.row_slack + 1
         self.settings = settings
 
-        # ---- P: diagonal + (x, y) off-diagonal per obstacle stage (upper triangle) ----
+        self._build_p(obstacle_stages)
+        self._build_a(a_pattern, b_pattern)
+        # ---- value arrays (refilled in place every step) ----
+        self.Px = self.P.data  # views: P and A always hold the current values
+        self.Ax = self.A.data
+        self.q = np.zeros(self.nz)
+        self.lo = np.zeros(self.m)
+        self.hi = np.zeros(self.m)
+        self._solver: osqp.OSQP | None = None
+        self._raw: Any = None  # the osqp extension solver object (fast path) or None
+        self.setup_count = 0
+        self._vectors_synced = False
+        self.use_kernels = False  # set by the controller (numba available and selected)
+        self._p_dirty = True
+        self._a_dirty = True
+        #: what the compiled RTI phases work on (set at OSQP's setup: :meth:`_equilibrate`)
+        self.workspace: QpWorkspace | None = None
+
+    def _build_p(self, obstacle_stages: NDArray[np.int64]) -> None:
+        """P's pattern: the diagonal and the (x, y) off-diagonal per obstacle stage (upper
+        triangle), with the maps of both into ``P.data``."""
         diag = np.arange(self.nz - 1)  # the slack has no quadratic term
         obs = np.asarray(obstacle_stages, dtype=np.int64)
         p_rows = np.concatenate([diag, self.ix[obs]])
@@ -102,12 +123,13 @@ class ShootingQp:
         self.p_pos_xy = p_pos[diag.size :]
         self.obstacle_stages = obs
 
-        # ---- A ----
+    def _build_a(self, a_pattern: NDArray[np.bool_], b_pattern: NDArray[np.bool_]) -> None:
+        """A's pattern (rows of the module docstring) with the maps of the dynamics blocks and
+        the stability row into ``A.data``; the constant entries (identities, slack) are set."""
         ar, ac = np.nonzero(a_pattern)
         br, bc = np.nonzero(b_pattern)
         self.a_rows, self.a_cols = ar, ac
         self.b_rows, self.b_cols = br, bc
-        stages = np.arange(n_)
         rows: list[NDArray[np.int64]] = []
         cols: list[NDArray[np.int64]] = []
         vals: list[Array] = []
@@ -129,7 +151,6 @@ class ShootingQp:
         sl_row = add(np.full(NU, self.row_stab), self.iu[0] + np.arange(NU), 0.0)
         add(np.array([self.row_stab]), np.array([self.slack]), -1.0)
         add(np.array([self.row_slack]), np.array([self.slack]), 1.0)
-        del stages
         r_all, c_all = np.concatenate(rows), np.concatenate(cols)
         self.A, a_pos = _csc_with_map(r_all, c_all, (self.m, self.nz))
         self.A.data[a_pos] = np.concatenate(vals)
@@ -137,20 +158,6 @@ class ShootingQp:
         self.a_pos_dyn_a = a_pos[sl_a]
         self.a_pos_dyn_b = a_pos[sl_b]
         self.a_pos_row = a_pos[sl_row]
-
-        # ---- value arrays (refilled in place every step) ----
-        self.Px = self.P.data  # views: P and A always hold the current values
-        self.Ax = self.A.data
-        self.q = np.zeros(self.nz)
-        self.lo = np.zeros(self.m)
-        self.hi = np.zeros(self.m)
-        self._solver: osqp.OSQP | None = None
-        self._raw: Any = None  # the osqp extension solver object (fast path) or None
-        self.setup_count = 0
-        self._vectors_synced = False
-        self.use_kernels = False  # set by the controller (numba available and selected)
-        self._p_dirty = True
-        self._a_dirty = True
 
     @staticmethod
     def _data_coords(m: sp.csc_matrix) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -183,10 +190,6 @@ class ShootingQp:
     def mark_a_dirty(self) -> None:
         """Flag that ``Ax`` was written directly."""
         self._a_dirty = True
-
-    def mark_p_dirty(self) -> None:
-        """Flag that ``Px`` was written directly."""
-        self._p_dirty = True
 
     # ---- solve -----------------------------------------------------------------------------
     def _equilibrate(self) -> None:
@@ -237,6 +240,21 @@ class ShootingQp:
         self._his = np.empty(m)
         self._z_ws = np.zeros(n)
         self._y_ws = np.zeros(m)
+        self.workspace = QpWorkspace(
+            self.Ax,
+            self._as.data,
+            self._s_ax,
+            np.ascontiguousarray(self.a_pos_row, dtype=np.int64),
+            self.q,
+            self._qs,
+            self._s_q,
+            self._z_ws,
+            self._y_ws,
+            QpBounds(
+                self.lo, self.hi, self._los, self._his, e, int(self.row_stab), int(self.row_slack)
+            ),
+            QpScaling(self._s_z, self._s_y),
+        )
 
     def _scaled_vectors(self) -> None:
         np.multiply(self.q, self._s_q, out=self._qs)
@@ -367,7 +385,7 @@ class ShootingQp:
             return self.solve()
         e = self.scale_e
         if self.use_kernels:
-            kernels.set_x0_kernel(x0, e, self.lo, self.hi, self._los, self._his)
+            rti_kernels.set_x0_kernel(x0, e, self.lo, self.hi, self._los, self._his)
         else:
             self.lo[:NX] = x0
             self.hi[:NX] = x0

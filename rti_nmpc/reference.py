@@ -20,7 +20,7 @@ import numpy.typing as npt
 from numpy.typing import NDArray
 
 from .errors import ConfigError
-from .paths import Path
+from .paths import ReferencePath
 
 Array = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
@@ -62,9 +62,13 @@ class Reference:
         speed_eps_m_s: horizontal speed under which the yaw reference is held.
     """
 
-    def __init__(self, path: Path, v_t: float, t0_s: float = 0.0, speed_eps_m_s: float = 1e-3):
-        if not isinstance(path, Path):
-            raise ConfigError("path", path, "give an rti_nmpc.paths.Path (e.g. Circle.paper())")
+    def __init__(
+        self, path: ReferencePath, v_t: float, t0_s: float = 0.0, speed_eps_m_s: float = 1e-3
+    ):
+        if not isinstance(path, ReferencePath):
+            raise ConfigError(
+                "path", path, "give an rti_nmpc.paths.ReferencePath (e.g. Circle.paper())"
+            )
         if not (isinstance(v_t, (int, float)) and math.isfinite(v_t) and v_t > 0):
             raise ConfigError("v_t", v_t, "the timing law theta = v_t t needs a finite v_t > 0")
         if not math.isfinite(t0_s):

@@ -11,18 +11,29 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from . import kernels
-from .errors import MeasurementError
-from .measurement import as_state, measurement_problem, time_ok
-from .qp import INF
+from . import rti_kernels
+from .config import NmpcConfig
+from .kernels import as_kernel_arg
+from .measurement import as_state, require_initial_state, time_ok
+from .outcome import SolveOutcome, out_iterations, retry_cold
+from .packs import Guess, ProblemParams, ReferenceCache, RowState
+from .qp import INF, QpSolution
+from .reference import Reference
 from .result import Fallback, StabilityInfo, Status, StepResult, Timing, status_from_osqp
-from .shooting import ShootingController, SolveOutcome, out_iterations, retry_cold
+from .shooting import ShootingController
+from .vehicle import Vehicle
 
 Array = NDArray[np.float64]
+
+
+#: what :func:`rti_nmpc.rti_kernels.feedback_kernel` returns: ``(b, V, vdot_lbsc, feasible,
+#: softened, fallback, |a|_1)`` of the stability row at the measurement
+FeedbackRow = tuple[float, float, float, bool, bool, bool, float]
 
 
 class RtiController(ShootingController):
@@ -34,14 +45,48 @@ class RtiController(ShootingController):
         config: problem and solver settings (defaults: the paper's).
     """
 
-    def __init__(self, vehicle, reference, config=None) -> None:  # type: ignore[no-untyped-def]
+    def __init__(
+        self, vehicle: Vehicle, reference: Reference, config: NmpcConfig | None = None
+    ) -> None:
         super().__init__(vehicle, reference, config)
         self._prepared_t: float | None = None
         self._prep_s = 0.0
         self._fused_t: float | None = None  # time the fused preparation was done for
         self._k0 = 0
         self._yaw_branch = 0
-        self._policy_code = {"soften": 0, "fallback": 1, "drop": 2}[self.config.infeasible_policy]
+        cfg = self.config
+        #: what the fused kernels read (rti_nmpc.rti_kernels): constants and the guess buffers
+        self._params = ProblemParams(
+            self._qx2,
+            self._s,
+            self._f,
+            float(cfg.alpha1),
+            float(cfg.alpha2),
+            bool(cfg.stability_constraint),
+            float(cfg.u_max),
+            {"soften": 0, "fallback": 1, "drop": 2}[cfg.infeasible_policy],
+            INF,
+        )
+        self._guess_arg = as_kernel_arg(
+            Guess(self.X, self.U, self._nxt, self._y_shift.astype(np.int64), self._y_store)
+        )
+        self._row_arg = as_kernel_arg(
+            RowState(
+                self._a_hat,
+                self._u0_hat,
+                self._xa_buf,
+                self._a_buf,
+                self._h_buf,
+                self._u_buf,
+                self._dist,
+            )
+        )
+        self._params_arg = as_kernel_arg(self._params)
+        self._kref: ReferenceCache | None = None
+        self._kref_arg: tuple[Any, ...] = ()
+        self._ws_arg: tuple[Any, ...] | None = None  # (set at the first fused preparation)
+        self._bounds_arg: tuple[Any, ...] = ()
+        self._scaling_arg: tuple[Any, ...] = ()
 
     def initialize(self, x: Array, t: float) -> float:
         """Build the first guess from the state ``x`` at time ``t`` (rollout of the saturated
@@ -51,12 +96,7 @@ class RtiController(ShootingController):
         it took. With a dead time, the vehicle is assumed to have been holding (zero
         commands) before ``t``."""
         t0 = time.perf_counter()
-        problem = measurement_problem(x, t, self._x_bounds)
-        if problem is not None:
-            raise MeasurementError(
-                f"initialize: {problem} (bounds: NmpcConfig.measurement_max_*, "
-                "rti_nmpc.measurement)"
-            )
+        require_initial_state(x, t, self._x_bounds)
         xa = np.asarray(x, dtype=float)
         self.reset()
         xa = self._predict_measured(xa, t)
@@ -109,65 +149,46 @@ class RtiController(ShootingController):
         self._prepared_t = t
         self._prep_s = time.perf_counter() - t0
 
-    def _prepare_fused(self, t: float, shift: bool) -> None:
-        """:meth:`prepare` in one compiled kernel + one OSQP update (see kernels.prepare_kernel)."""
-        qp = self.qp
-        cfg = self.config
-        k0 = self._cache_index(t)
+    def _kernel_reference(self) -> tuple[Any, ...]:
+        """The cached reference grid as the fused kernels take it (rebuilt when refilled)."""
         c = self._cache
         assert c is not None
+        kref = self._kref
+        if kref is None or kref.state is not c.state or kref.q_u is not self._q_u:
+            kref = ReferenceCache(c.state, c.eta_dot, c.eta_ddot, self._q_u)
+            self._kref = kref
+            self._kref_arg = as_kernel_arg(kref)
+        return self._kref_arg
+
+    def _workspace_args(self) -> tuple[Any, ...]:
+        """The QP's workspace as the fused kernels take it (the QP is set up by then), and its
+        bounds and scaling for the feedback and post kernels."""
+        if self._ws_arg is None:
+            ws = self.qp.workspace
+            assert ws is not None
+            self._ws_arg = as_kernel_arg(ws)
+            self._bounds_arg = as_kernel_arg(ws.bounds)
+            self._scaling_arg = as_kernel_arg(ws.scaling)
+        return self._ws_arg
+
+    def _prepare_fused(self, t: float, shift: bool) -> None:
+        """:meth:`prepare` in one compiled kernel + one OSQP update (see
+        :func:`rti_nmpc.rti_kernels.prepare_kernel`)."""
+        qp = self.qp
+        k0 = self._cache_index(t)
         has_y = self.y is not None
         y = self.y if self.y is not None else self._y_zero
-        m, scale, l1 = kernels.prepare_kernel(
-            self.X,
-            self.U,
+        m, scale, l1 = rti_kernels.prepare_kernel(
+            self._lin_arg,
+            self._params_arg,
+            self._workspace_args(),
+            self._kernel_reference(),
+            self._guess_arg,
+            self._row_arg,
             y,
-            self._y_shift,
+            k0,
             shift,
             has_y,
-            c.state,
-            c.eta_dot,
-            c.eta_ddot,
-            k0,
-            self._qx2,
-            self._q_u,
-            qp.q,
-            self._k_dpsi,
-            self._k_du,
-            self._k_dv,
-            self._model.beta,
-            self._model.lin_full,
-            self._var_pos,
-            self._var_row,
-            self._var_col,
-            qp.Ax,
-            qp.lo,
-            qp.hi,
-            self._s,
-            self._f,
-            cfg.alpha1,
-            cfg.alpha2,
-            cfg.stability_constraint,
-            qp.a_pos_row,
-            self._a_hat,
-            self._u0_hat,
-            qp._s_ax,
-            qp._as.data,
-            qp._s_q,
-            qp._qs,
-            qp.scale_e,
-            qp._los,
-            qp._his,
-            INF,
-            qp._s_z,
-            qp._z_ws,
-            qp._s_y,
-            qp._y_ws,
-            self._nxt,
-            qp.row_stab,
-            cfg.u_max,
-            self._dist,
-            self._dt,
         )
         self._k0, self._yaw_branch = k0, m
         self._a_hat_scale, self._a_hat_l1 = scale, l1
@@ -181,114 +202,95 @@ class RtiController(ShootingController):
     def _feedback_fused(self, xa: Array, t: float, prep_s: float, t_start: float) -> StepResult:
         """:meth:`feedback` after a fused preparation: one kernel before and one after the
         OSQP solve; slow paths (fallbacks) go through the generic code."""
-        cfg = self.config
-        qp = self.qp
-        c = self._cache
-        assert c is not None
-        xb = self._xa_buf
-        b, v, vdl, feasible, softened, policy_fb, a_l1 = kernels.feedback_kernel(
+        row: FeedbackRow = rti_kernels.feedback_kernel(
+            self._params_arg,
+            self._bounds_arg,
+            self._kref_arg,  # (the preparation's: the same cache rows)
+            self._row_arg,
             xa,
             float(self.X[0, 3]),
-            c.state,
-            c.eta_dot,
-            c.eta_ddot,
             self._k0,
             self._yaw_branch,
-            self._s,
-            self._f,
-            cfg.alpha1,
-            cfg.alpha2,
-            cfg.stability_constraint,
-            self._policy_code,
-            cfg.u_max,
-            self._a_hat,
-            self._u0_hat,
             self._a_hat_scale,
             self._a_hat_l1,
-            qp.lo,
-            qp.hi,
-            qp._los,
-            qp._his,
-            qp.scale_e,
-            qp.row_stab,
-            qp.row_slack,
-            INF,
-            xb,
-            self._a_buf,
-            self._h_buf,
-            self._dist,
         )
         self._fused_t = None
-        if not policy_fb:
-            sol = qp.solve_fused()
-            status = status_from_osqp(sol.status_val)
-            if self._usable(status, sol):
-                finite, projected, au = kernels.post_kernel(
-                    sol.z,
-                    sol.y,
-                    qp._s_z,
-                    qp._s_y,
-                    self.X,
-                    self.U,
-                    self._y_store,
-                    self._a_buf,
-                    b,
-                    cfg.u_max,
-                    cfg.stability_constraint and feasible,
-                    self._u_buf,
-                )
-                if finite:
-                    self.y = self._y_store
-                    self._t_solution = t
-                    active = cfg.stability_constraint and au - b >= -1e-4 * (a_l1 + abs(b))
-                    stab = StabilityInfo(
-                        cfg.stability_constraint,
-                        feasible,
-                        active,
-                        softened,
-                        projected,
-                        v,
-                        vdl + au - b,
-                        vdl,
-                    )
-                    fb_s = time.perf_counter() - t_start
-                    return StepResult(
-                        u0=self._u_buf.copy(),
-                        status=status,
-                        fallback=Fallback.NONE,
-                        x_pred=self.X.copy(),
-                        u_pred=self.U.copy(),
-                        qp_iterations=sol.iterations,
-                        sqp_iterations=1,
-                        timing=Timing(prep_s, fb_s, prep_s + fb_s),
-                        stability=stab,
-                        t_s=t,
-                        disturbance=self._dist.copy() if self._dist_on else None,
-                    )
-                out_status, out_fb = Status.NUMERICAL_ERROR, Fallback.NON_FINITE_SOLUTION
-            else:
-                out_status, out_fb = status, Fallback.SOLVER_FAILED
-            iters = sol.iterations
-        else:
-            out_status, out_fb, sol, iters = (
-                Status.NOT_SOLVED,
-                Fallback.STABILITY_ROW_INFEASIBLE,
-                None,
-                0,
+        if row[5]:  # the policy says: fall back
+            out = self._fused_outcome(
+                Status.NOT_SOLVED, Fallback.STABILITY_ROW_INFEASIBLE, None, row
             )
-        # slow path: a fallback, through the generic code
-        out = SolveOutcome(
-            out_status,
-            out_fb,
-            sol,
-            self._a_buf.tolist(),
+            return self._fused_fallback(out, t, prep_s, t_start, 0)
+        sol = self.qp.solve_fused()
+        status = status_from_osqp(sol.status_val)
+        if not self._usable(status, sol):
+            out = self._fused_outcome(status, Fallback.SOLVER_FAILED, sol, row)
+            return self._fused_fallback(out, t, prep_s, t_start, sol.iterations)
+        res = self._fused_result(sol, status, row, t, prep_s, t_start)
+        if res is not None:
+            return res
+        out = self._fused_outcome(Status.NUMERICAL_ERROR, Fallback.NON_FINITE_SOLUTION, sol, row)
+        return self._fused_fallback(out, t, prep_s, t_start, sol.iterations)
+
+    def _fused_result(
+        self,
+        sol: QpSolution,
+        status: Status,
+        row: FeedbackRow,
+        t: float,
+        prep_s: float,
+        t_start: float,
+    ) -> StepResult | None:
+        """The step's result from a usable fused solve (None when it is not finite)."""
+        cfg = self.config
+        b, v, vdl, feasible, softened, _, a_l1 = row
+        project = cfg.stability_constraint and feasible
+        finite, projected, au = rti_kernels.post_kernel(
+            self._scaling_arg,
+            self._guess_arg,
+            self._row_arg,
+            sol.z,
+            sol.y,
             b,
-            feasible,
-            softened,
-            v,
-            self._h_buf.tolist(),
-            vdl,
+            cfg.u_max,
+            project,
         )
+        if not finite:
+            return None
+        self.y = self._y_store
+        self._t_solution = t
+        active = cfg.stability_constraint and au - b >= -1e-4 * (a_l1 + abs(b))
+        stab = StabilityInfo(
+            cfg.stability_constraint, feasible, active, softened, projected, v, vdl + au - b, vdl
+        )
+        fb_s = time.perf_counter() - t_start
+        return StepResult(
+            u0=self._u_buf.copy(),
+            status=status,
+            fallback=Fallback.NONE,
+            x_pred=self.X.copy(),
+            u_pred=self.U.copy(),
+            qp_iterations=sol.iterations,
+            sqp_iterations=1,
+            timing=Timing(prep_s, fb_s, prep_s + fb_s),
+            stability=stab,
+            t_s=t,
+            disturbance=self._dist.copy() if self._dist_on else None,
+        )
+
+    def _fused_outcome(
+        self, status: Status, fallback: Fallback, sol: QpSolution | None, row: FeedbackRow
+    ) -> SolveOutcome:
+        """A fused feedback that falls back, as the generic code's :class:`SolveOutcome`."""
+        b, v, vdl, feasible, softened, _, _ = row
+        a, h = self._a_buf.tolist(), self._h_buf.tolist()
+        return SolveOutcome(status, fallback, sol, a, b, feasible, softened, v, h, vdl)
+
+    def _fused_fallback(
+        self, out: SolveOutcome, t: float, prep_s: float, t_start: float, iters: int
+    ) -> StepResult:
+        """Slow path of a fused feedback: a fallback, through the generic code (a failed warm
+        solve is first repeated cold)."""
+        xb = self._xa_buf
         if self.y is not None and retry_cold(out):  # a warm solve failed: once more, cold
             return self._solve_cold(xb.copy(), t, prep_s, t_start, max(1, iters))
         ref = self._window(self._k0, self._yaw_branch)

@@ -9,68 +9,25 @@ QP is written in absolute variables with the dynamics linearized along it:
 from __future__ import annotations
 
 import math
-import time
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rti_nmpc import kernels, lyapunov
+from rti_nmpc import kernels, layout, lyapunov, rti_kernels
 from rti_nmpc.config import NmpcConfig
 from rti_nmpc.deadtime import DeadTime, resolve_delays
 from rti_nmpc.disturbance import DisturbanceEstimator
+from rti_nmpc.layout import structural_patterns
 from rti_nmpc.measurement import JUMP_TOLERANCE, far_from, time_ok, within_bounds
-from rti_nmpc.model import NU, NX, StructuredRk4, rk4, rk4_with_jacobians
+from rti_nmpc.model import NU, NX, StructuredRk4, rk4
+from rti_nmpc.outcome import SolveOutcome, invalid_result, qp_kkt_residual, step_result
 from rti_nmpc.qp import INF, QpSolution, ShootingQp
 from rti_nmpc.reference import Reference, ReferenceSamples
-from rti_nmpc.result import Fallback, StabilityInfo, Status, StepResult, Timing, status_from_osqp
+from rti_nmpc.result import Fallback, Status, StepResult, status_from_osqp
 from rti_nmpc.vehicle import Vehicle
 
 Array = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
-
-
-def structural_patterns(
-    vehicle: Vehicle, config: NmpcConfig
-) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-    """Structural non-zeros of the RK4 Jacobians ``A_i`` and ``B_i`` (union over random points)."""
-    rng = np.random.default_rng(12345)
-    x = rng.normal(size=(16, NX)) * 2.0
-    u = rng.uniform(-1, 1, size=(16, NU))
-    _, a, b = rk4_with_jacobians(
-        x, u, config.dt_s, vehicle.s_diag, vehicle.f_diag, config.model_substeps
-    )
-    return np.any(np.abs(a) > 0, axis=0), np.any(np.abs(b) > 0, axis=0)
-
-
-@dataclass(slots=True)
-class SolveOutcome:
-    """What one QP solve at the measured state produced (internal)."""
-
-    status: Status
-    fallback: Fallback
-    solution: QpSolution | None
-    a: list[float]
-    b: float
-    feasible: bool
-    softened: bool
-    v: float
-    h: list[float]
-    vdot_lbsc: float
-
-
-def retry_cold(out: SolveOutcome) -> bool:
-    """Whether a failed warm-started solve is repeated from a cold start in the same step:
-    any failure but OSQP's iteration/time cap (a capped solve is not retried: that would double
-    the step's worst-case time; the next step starts cold)."""
-    if out.fallback is Fallback.NON_FINITE_SOLUTION:
-        return True
-    return out.fallback is Fallback.SOLVER_FAILED and not out.status.capped
-
-
-def out_iterations(out: SolveOutcome) -> int:
-    """ADMM iterations of the solve behind ``out`` (0 when nothing was solved)."""
-    return out.solution.iterations if out.solution is not None else 0
 
 
 class ShootingController:
@@ -98,10 +55,6 @@ class ShootingController:
         self._jit = cfg.kernels == "numba" or (cfg.kernels == "auto" and kernels.HAVE_NUMBA)
         if self._jit:
             kernels.warm_up()  # compile/load the kernels now, not in the first control step
-        ns = self._model.n_stages
-        self._k_dpsi = np.ascontiguousarray(self._model.d_all_t[:ns])
-        self._k_du = np.ascontiguousarray(self._model.d_all_t[ns : 2 * ns])
-        self._k_dv = np.ascontiguousarray(self._model.d_all_t[2 * ns :])
         self._nxt = np.zeros((n_, NX))
         self._a_buf = np.zeros(NU)
         self._h_buf = np.zeros(NU)
@@ -114,59 +67,7 @@ class ShootingController:
         self._y_zero = np.zeros(self.qp.m)
         self._y_store = np.zeros(self.qp.m)
         self._z = np.zeros((n_, NX + NU))  # [xbar_i, ubar_i] rows for the linearization
-        # constant rows (z..r) of A_i, B_i are written once; rows x, y are refilled
-        const_a = np.broadcast_to(self._model.lin[:, :NX], (n_, 6, NX))
-        const_b = np.broadcast_to(self._model.lin[:, NX:], (n_, 6, NU))
-        a_full = np.zeros((n_, NX, NX))
-        b_full = np.zeros((n_, NX, NU))
-        a_full[:, 2:] = const_a
-        b_full[:, 2:] = const_b
-        qp.set_dynamics(a_full, b_full)
-        ar, ac = qp.a_rows, qp.a_cols
-        br, bc = qp.b_rows, qp.b_cols
-        sel_a = ar < 2
-        sel_b = br < 2
-        na, nb = ar.size, br.size
-        pos_a = qp.a_pos_dyn_a.reshape(n_, na)
-        pos_b = qp.a_pos_dyn_b.reshape(n_, nb)
-        # varying entries: (stage, row in {0,1}, column in [x u]) -> position in A.data
-        self._var_pos = np.ascontiguousarray(
-            np.concatenate([pos_a[:, sel_a], pos_b[:, sel_b]], axis=1)
-        )
-        self._var_row = np.concatenate([ar[sel_a], br[sel_b]])
-        self._var_col = np.concatenate([ac[sel_a], NX + bc[sel_b]])
-        # flat index into the (12, 2N) Jacobian block [jx | jy] that StructuredRk4.step returns
-        stage_idx = np.arange(n_)[:, None]
-        self._var_flat = self._var_col[None, :] * (2 * n_) + self._var_row[None, :] * n_ + stage_idx
-        self._var_buf = np.zeros(self._var_flat.shape)
-        r0 = NX  # first dynamics row
-        self._lo_cx = qp.lo[r0 : r0 + NX * n_ : NX]
-        self._hi_cx = qp.hi[r0 : r0 + NX * n_ : NX]
-        self._lo_cy = qp.lo[r0 + 1 : r0 + NX * n_ : NX]
-        self._hi_cy = qp.hi[r0 + 1 : r0 + NX * n_ : NX]
-        self._idx_x = qp.ix[:, None] + np.arange(NX)
-        self._idx_u = qp.iu[:, None] + np.arange(NU)
-        self._stage_times = cfg.dt_s * np.arange(n_ + 1)
-        # constant parts of the QP
-        self._p_diag = np.concatenate(
-            [np.tile(np.concatenate([2 * cfg.q, 2 * cfg.r]), n_), 2 * cfg.q_terminal]
-        )
-        qp.set_p_diag(self._p_diag)
-        qp.lo[qp.row_box[:, None] + np.arange(NU)] = -cfg.u_max
-        qp.hi[qp.row_box[:, None] + np.arange(NU)] = cfg.u_max
-        qp.lo[qp.row_stab], qp.hi[qp.row_stab] = -INF, INF
-        qp.lo[qp.row_slack], qp.hi[qp.row_slack] = 0.0, 0.0
-        qp.q[qp.slack] = cfg.slack_penalty
-        self._qx_w = np.vstack([np.tile(cfg.q, (n_, 1)), cfg.q_terminal])  # (N+1, 8)
-        self._qx2 = -2.0 * self._qx_w
-        # dual shift map (x0 <- first dynamics block, dynamics/box blocks one stage earlier)
-        m = qp.m
-        perm = np.arange(m)
-        perm[:NX] = qp.row_dyn[0] + np.arange(NX)
-        if n_ > 1:
-            perm[qp.row_dyn[0] : qp.row_dyn[-1]] = np.arange(qp.row_dyn[1], qp.row_dyn[-1] + NX)
-            perm[qp.row_box[0] : qp.row_box[-1]] = np.arange(qp.row_box[1], qp.row_box[-1] + NU)
-        self._y_shift = perm
+        self._init_layout()
         # guess and state
         self.X = np.zeros((n_ + 1, NX))
         self.U = np.zeros((n_, NU))
@@ -195,11 +96,6 @@ class ShootingController:
         self._compensating = self.dead_time.active or self._dist_on
         # the command history is needed by the dead-time prediction and the "model" estimate
         self._records = self.dead_time.active or cfg.disturbance == "model"
-        r0 = NX
-        self._lo_cz = qp.lo[r0 + 2 : r0 + NX * n_ : NX]
-        self._hi_cz = qp.hi[r0 + 2 : r0 + NX * n_ : NX]
-        self._lo_cpsi = qp.lo[r0 + 3 : r0 + NX * n_ : NX]
-        self._hi_cpsi = qp.hi[r0 + 3 : r0 + NX * n_ : NX]
         if self._jit and self._compensating:
             self.dead_time.warm_up()
             self.disturbance.warm_up()
@@ -212,6 +108,31 @@ class ShootingController:
         #: or a warm-started solve failed (rti_nmpc.measurement)
         self.cold_restarts = 0
         self._stale = False  # a measurement was rejected since the last solve
+
+    def _init_layout(self) -> None:
+        """The QP's constant parts and the maps the linearization writes through
+        (:mod:`rti_nmpc.layout`)."""
+        cfg = self.config
+        qp = self.qp
+        n_ = self.n_stages
+        dyn = layout.write_constant_dynamics(qp, self._model)
+        self._var_pos, self._var_flat = dyn.var_pos, dyn.var_flat
+        self._var_buf = np.zeros(dyn.var_flat.shape)
+        #: what the compiled linearization reads (rti_nmpc.rti_kernels.linearize_into)
+        self._lin = layout.linearization(self._model, dyn, cfg.dt_s)
+        self._lin_arg = kernels.as_kernel_arg(self._lin)
+        # the affine terms c_i of the rows x, y, z, psi (lower = upper bound)
+        self._lo_cx, self._hi_cx = (layout.affine_rows(v, 0, n_) for v in (qp.lo, qp.hi))
+        self._lo_cy, self._hi_cy = (layout.affine_rows(v, 1, n_) for v in (qp.lo, qp.hi))
+        self._lo_cz, self._hi_cz = (layout.affine_rows(v, 2, n_) for v in (qp.lo, qp.hi))
+        self._lo_cpsi, self._hi_cpsi = (layout.affine_rows(v, 3, n_) for v in (qp.lo, qp.hi))
+        self._idx_x = qp.ix[:, None] + np.arange(NX)
+        self._idx_u = qp.iu[:, None] + np.arange(NU)
+        self._stage_times = cfg.dt_s * np.arange(n_ + 1)
+        self._p_diag = layout.write_constant_costs_and_bounds(qp, cfg)
+        self._qx_w = np.vstack([np.tile(cfg.q, (n_, 1)), cfg.q_terminal])  # (N+1, 8)
+        self._qx2 = -2.0 * self._qx_w
+        self._y_shift = layout.dual_shift_map(qp)
 
     # -- dead time -------------------------------------------------------------------------
     def note_sent(self, u: Array, t: float, holding: bool = False) -> None:
@@ -403,24 +324,8 @@ class ShootingController:
         qp = self.qp
         if self._jit:
             nxt = self._nxt
-            kernels.linearize_into(
-                self.X,
-                self.U,
-                self._k_dpsi,
-                self._k_du,
-                self._k_dv,
-                self._model.beta,
-                self._model.lin_full,
-                self._var_pos,
-                self._var_row,
-                self._var_col,
-                qp.Ax,
-                qp.lo,
-                qp.hi,
-                NX,
-                nxt,
-                self._dist,
-                self._dt,
+            rti_kernels.linearize_into(
+                self._lin_arg, self.X, self.U, qp.Ax, qp.lo, qp.hi, NX, nxt, self._dist
             )
             if self._tail_pending:
                 self.X[-1] = nxt[-1]
@@ -477,35 +382,16 @@ class ShootingController:
         """``(a, b, V, h, vdot_lbsc)`` of the stability row at ``x`` (see ``row_scalar``)."""
         cfg = self.config
         erd, erdd = self._ref_derivs(x, ref.eta_dot[0], ref.eta_ddot[0])
+        args = (x, ref.state[0, :4], erd, erdd, self._s, self._f, cfg.alpha1, cfg.alpha2)
         if self._jit:
-            b, v, vdl = kernels.row_kernel(
-                x,
-                ref.state[0, :4],
-                erd,
-                erdd,
-                self._s,
-                self._f,
-                cfg.alpha1,
-                cfg.alpha2,
-                self._a_buf,
-                self._h_buf,
-            )
+            b, v, vdl = rti_kernels.row_kernel(*args, self._a_buf, self._h_buf)
             return self._a_buf.tolist(), b, v, self._h_buf.tolist(), vdl
-        return lyapunov.row_scalar(
-            x,
-            ref.state[0, :4],
-            erd,
-            erdd,
-            self._s,
-            self._f,
-            cfg.alpha1,
-            cfg.alpha2,
-        )
+        return lyapunov.row_scalar(*args)
 
     def _project(self, u: list[float], a: list[float], b: float) -> list[float]:
         """Projection of ``u`` onto the row and the box (see ``project_box_halfspace``)."""
         if self._jit:
-            kernels.project_kernel(np.array(u), np.array(a), b, self.config.u_max, self._p_buf)
+            rti_kernels.project_kernel(np.array(u), np.array(a), b, self.config.u_max, self._p_buf)
             return self._p_buf.tolist()
         return lyapunov.project_list(u, a, b, self.config.u_max)
 
@@ -607,7 +493,6 @@ class ShootingController:
         """Turn a solve outcome into ``u_0`` (clipped, projected onto the row) or a fallback."""
         cfg = self.config
         projected = False
-        a, b = out.a, out.b
         ok = out.fallback is Fallback.NONE
         if ok:
             assert out.solution is not None
@@ -623,35 +508,17 @@ class ShootingController:
             # a sane guess for the next step: roll out the fallback policy from here
             self._rollout_guess(x, ref)
         self._t_solution = t
-        au = a[0] * u[0] + a[1] * u[1] + a[2] * u[2] + a[3] * u[3]
-        # V_dot(x, u0) of (C11) = V_dot(x, h(x)) + (a.u0 - b)
-        vd = out.vdot_lbsc + au - b
-        # active: on the row up to the QP tolerance, relative to the row's own scale
-        scale_row = abs(a[0]) + abs(a[1]) + abs(a[2]) + abs(a[3]) + abs(b)
-        active = cfg.stability_constraint and au - b >= -1e-4 * scale_row
-        stab = StabilityInfo(
-            cfg.stability_constraint,
-            out.feasible,
-            active,
-            out.softened,
-            projected,
-            out.v,
-            vd,
-            out.vdot_lbsc,
-        )
-        fb_s = time.perf_counter() - t_start
-        return StepResult(
-            u0=np.array(u),
-            status=out.status,
-            fallback=out.fallback,
-            x_pred=self.X.copy() if ok else None,
-            u_pred=self.U.copy() if ok else None,
-            qp_iterations=qp_iter,
-            sqp_iterations=sqp_iter,
-            timing=Timing(prep_s, fb_s, prep_s + fb_s),
-            stability=stab,
-            t_s=t,
+        return step_result(
+            out,
+            u,
+            projected=projected,
+            stability_on=cfg.stability_constraint,
+            plan=(self.X.copy(), self.U.copy()) if ok else None,
+            iterations=(qp_iter, sqp_iter),
+            t=t,
             disturbance=self._dist.copy() if self._dist_on else None,
+            prep_s=prep_s,
+            t_start=t_start,
         )
 
     def _accepts(self, xa: Array | None, t: float) -> bool:
@@ -684,30 +551,7 @@ class ShootingController:
     def _invalid(self, t: float, prep_s: float, t_start: float) -> StepResult:
         """Result for a rejected measurement: hold (zero input). The guess and the warm start
         are not changed (the next valid measurement starts cold anyway: :meth:`_jumped`)."""
-        u0 = np.zeros(NU)
-        fb_s = time.perf_counter() - t_start
-        stab = StabilityInfo(
-            self.config.stability_constraint,
-            False,
-            False,
-            False,
-            False,
-            math.nan,
-            math.nan,
-            math.nan,
-        )
-        return StepResult(
-            u0,
-            Status.INVALID_MEASUREMENT,
-            Fallback.INVALID_MEASUREMENT,
-            None,
-            None,
-            0,
-            0,
-            Timing(prep_s, fb_s, prep_s + fb_s),
-            stab,
-            t,
-        )
+        return invalid_result(self.config.stability_constraint, t, prep_s, t_start)
 
     # -- diagnostics ------------------------------------------------------------------------------
     def kkt_residual(self, x: Array, t: float) -> float:
@@ -741,33 +585,9 @@ class ShootingController:
             qp.set_row(a * scale)
             qp.hi[qp.row_stab] = b * scale if scale else INF
             qp.hi[qp.row_slack] = 0.0
-        z = self._z_guess()
-        y = self.y
-        px = qp.P @ z + qp.P.T @ z - qp.P.diagonal() * z
-        aty = qp.A.T @ y
-        stat = np.abs(px + qp.q + aty)
-        stat[qp.slack] = 0.0  # slack is fixed at 0 when the row is hard
-        finite_q = np.abs(np.where(np.abs(qp.q) < INF, qp.q, 0.0))
-        stat_scale = max(
-            1.0, float(np.abs(px).max()), float(finite_q.max()), float(np.abs(aty).max())
-        )
-        az = qp.A @ z
-        primal = np.maximum(az - qp.hi, qp.lo - az).clip(min=0.0)
         defects = (
             self.X[1:]
             - rk4(self.X[:-1], self.U, self._dt, self._s, self._f, self.config.model_substeps)
             - self._dist_step()
         )
-        comp = np.maximum(
-            np.minimum(np.maximum(y, 0), np.abs(qp.hi - az)),
-            np.minimum(np.maximum(-y, 0), np.abs(az - qp.lo)),
-        )
-        primal_scale = max(1.0, float(np.abs(az).max()))
-        return float(
-            max(
-                stat.max() / stat_scale,
-                primal.max() / primal_scale,
-                np.abs(defects).max() / primal_scale,
-                comp.max() / stat_scale,
-            )
-        )
+        return qp_kkt_residual(self.qp, self._z_guess(), self.y, defects)

@@ -22,8 +22,6 @@ from .scenario import (
 )
 from .simulation import make_controller, make_plant, run
 
-__version__ = "0.1.0"
-
 __all__ = [
     "Gust",
     "LogRecorder",

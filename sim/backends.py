@@ -19,7 +19,6 @@ from numpy.typing import NDArray
 from rti_nmpc.qp import INF, ShootingQp
 
 Array = NDArray[np.float64]
-DEFAULT_BACKENDS = ("osqp", "proxqp", "piqp", "clarabel", "daqp")
 
 
 def available_backends() -> list[str]:

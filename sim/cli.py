@@ -1,4 +1,4 @@
-"""``rti-nmpc`` command line: ``sim``, ``compare``, ``plot``, ``scenarios`` (+ external hooks).
+"""The simulator's ``rti-nmpc`` subcommands: sim, compare, plot, scenarios, profile.
 
     rti-nmpc sim SCENARIO [overrides] [--out DIR] [--json PATH] [--plot] [--format png|svg|pdf]
     rti-nmpc compare SCENARIO [--out DIR] [--format png|svg|pdf] [--set NAME] [--duration S]
@@ -7,59 +7,31 @@
     rti-nmpc scenarios
 
 SCENARIO is a built-in name (``rti-nmpc scenarios`` lists them) or a path to a TOML file.
-Other packages register more subcommands through :data:`EXTERNAL`: each entry maps a
-subcommand to ``"module:function"``; the function is called as ``function(subparsers)``,
-must add its parser (named like the key) with ``set_defaults(func=handler)`` and
-``handler(args) -> int``. The module is imported only when its subcommand is used; if
-the import fails the command prints one error line and exits 2.
+:func:`add_subcommands` registers these (and ``profile``, :mod:`sim.profile`) on the front
+door's parser (:mod:`cli.main`); each sets ``func(args) -> int``. ``plot`` of a flight log
+is the flight review, a handler the front door passes in (sim does not import the packages
+above it).
 
-Bad input (scenario file, option value) prints one line ``rti-nmpc: error: ...`` on
-stderr and exits 2; never a traceback.
+Bad input (scenario file, option value) raises :class:`~rti_nmpc.errors.UsageError` (or
+another :class:`~rti_nmpc.errors.RtiNmpcError`); the front door prints it as one line
+``rti-nmpc: error: ...`` on stderr and exits 2; never a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
-import logging
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from rti_nmpc.errors import RtiNmpcError
-from sim.cliargs import PROG, UsageError, dead_time_arg
-
-#: subcommand -> ("module:function", one-line help); imported lazily.
-EXTERNAL: dict[str, tuple[str, str]] = {
-    "fly": (
-        "bridge.cli:add_fly_parser",
-        "fly a scenario against a MAVLink endpoint (needs pymavlink)",
-    ),
-    "plant": ("bridge.cli:add_plant_parser", "run the MAVLink plant stub (needs pymavlink)"),
-    "identify": (
-        "identify.cli:add_parser",
-        "identify K, tau and delay per axis from a flight log or a step-test flight",
-    ),
-    "profile": ("sim.profile:add_parser", "profile the controller's step time"),
-    "sweep": (
-        "sweep.cli:add_parser",
-        "run a robustness sweep (a grid / random samples over scenario keys) on Dask",
-    ),
-}
+from sim.cliargs import UsageError, dead_time_arg
+from sim.profile import add_parser as add_profile_parser
 
 Handler = Callable[[argparse.Namespace], int]
-
-
-def _one_line(msg: object) -> str:
-    return " ".join(str(msg).split())
-
-
-def _error(msg: object) -> int:
-    print(f"{PROG}: error: {_one_line(msg)}", file=sys.stderr)
-    return 2
 
 
 # -- sim -------------------------------------------------------------------------------------
@@ -342,7 +314,10 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         raise UsageError("plot needs matplotlib: pip install 'rti-nmpc[plot]'")
     review = getattr(args, "review", False) or getattr(args, "vehicle", None) is not None
     if review or any(Path(p).suffix.lower() in FLIGHT_LOG_SUFFIXES for p in args.logs):
-        return int(_external_function(FLIGHT_REVIEW, "plot (flight review)")(args))
+        flight_review: Handler | None = getattr(args, "flight_review", None)
+        if flight_review is None:
+            raise UsageError("plot: the flight review (identify.review) is not registered")
+        return int(flight_review(args))
     logs = [_read_plot_log(p) for p in args.logs]
     out = Path(args.out) if args.out else Path(args.logs[0]).parent
     check_output_dir(out, "--out" if args.out else "plot (the first log's directory)")
@@ -356,23 +331,6 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 #: flight-log suffixes that are not our .npz/.csv (read by a reader of the autopilot's format)
 FLIGHT_LOG_SUFFIXES = (".tlog", ".bin", ".ulg")
-#: ``plot`` of a flight log (.tlog/.bin/.ulg, or --review/--vehicle): the flight review,
-#: ``function(args) -> int``, imported lazily like :data:`EXTERNAL` (sim never imports bridge)
-FLIGHT_REVIEW = "identify.review:plot_command"
-
-
-def _external_function(target: str, what: str) -> Handler:
-    """The function ``"module:function"``, imported now; UsageError if it cannot be."""
-    mod_name, _, fn_name = target.partition(":")
-    try:
-        fn: Handler = getattr(importlib.import_module(mod_name), fn_name)
-    except ImportError as exc:
-        missing = getattr(exc, "name", None) or str(exc)
-        hint = " (pip install 'rti-nmpc[mavlink]')" if "mavlink" in str(missing) else ""
-        raise UsageError(f"{what} is not available: cannot import {missing}{hint}") from None
-    except AttributeError:
-        raise UsageError(f"{what} is not available: {target} not found") from None
-    return fn
 
 
 def _read_plot_log(path: str) -> Any:
@@ -426,48 +384,17 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 # -- parser ----------------------------------------------------------------------------------
-def _external_stub(name: str) -> Handler:
-    def handler(args: argparse.Namespace) -> int:  # pragma: no cover - replaced when loaded
-        return _error(f"subcommand {name!r} is not available")
-
-    return handler
-
-
-def _load_external(name: str, subparsers: Any) -> None:
-    target, _ = EXTERNAL[name]
-    mod_name, _, fn_name = target.partition(":")
-    try:
-        mod = importlib.import_module(mod_name)
-        fn = getattr(mod, fn_name)
-        fn(subparsers)
-    except ImportError as exc:
-        missing = getattr(exc, "name", None) or str(exc)
-        hint = " (pip install 'rti-nmpc[mavlink]')" if "mavlink" in str(missing) else ""
-        raise UsageError(
-            f"subcommand {name!r} is not available: cannot import {missing}{hint}"
-        ) from None
-    except AttributeError:
-        raise UsageError(f"subcommand {name!r} is not available: {target} not found") from None
-
-
 def _help_formatter() -> type[argparse.HelpFormatter]:
     from .textfmt import HelpFormatter
 
     return HelpFormatter
 
 
-def build_parser(load_external: str | None = None) -> argparse.ArgumentParser:
-    """The argument parser; ``load_external`` names the external subcommand to import."""
-    from . import __version__
+def _add_format(p: argparse.ArgumentParser, **kw: Any) -> None:
+    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png", **kw)
 
-    parser = argparse.ArgumentParser(
-        prog=PROG,
-        description="Real-time-iteration Lyapunov NMPC for quadrotors: simulation, "
-        "comparison with the paper's Appendix F, and tools.",
-    )
-    parser.add_argument("-V", "--version", action="version", version=f"%(prog)s {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
+def _add_sim_parser(sub: Any) -> None:
     p = sub.add_parser(
         "sim",
         help="simulate one scenario in closed loop",
@@ -486,10 +413,12 @@ def build_parser(load_external: str | None = None) -> argparse.ArgumentParser:
         action="store_true",
         help=f"draw the figures (into --out, default {_default_out('<name>')})",
     )
-    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png", help="figure format")
+    _add_format(p, help="figure format")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=_cmd_sim)
 
+
+def _add_compare_parser(sub: Any) -> None:
     p = sub.add_parser(
         "compare",
         help="run the paper's comparison set for a scenario",
@@ -501,7 +430,7 @@ def build_parser(load_external: str | None = None) -> argparse.ArgumentParser:
     p.add_argument(
         "--out", metavar="DIR", help=f"output directory (default {_default_out('compare-<name>')})"
     )
-    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png", help="figure format")
+    _add_format(p, help="figure format")
     p.add_argument(
         "--set", metavar="NAME", help="comparison set to use (default: by scenario name)"
     )
@@ -512,6 +441,8 @@ def build_parser(load_external: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_compare)
 
+
+def _add_plot_parser(sub: Any, flight_review: Handler | None) -> None:
     p = sub.add_parser(
         "plot",
         help="draw the figures from saved logs (.npz), or the review of a flight log "
@@ -524,7 +455,7 @@ def build_parser(load_external: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("logs", nargs="+", metavar="LOG")
     p.add_argument("--out", metavar="DIR", help="output directory (default: the first log's)")
     p.add_argument("--prefix", metavar="NAME", help="file name prefix")
-    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png")
+    _add_format(p)
     p.add_argument(
         "--review", action="store_true", help="the flight review also for our .npz/.csv logs"
     )
@@ -534,8 +465,10 @@ def build_parser(load_external: str | None = None) -> argparse.ArgumentParser:
         help="flight review: overlay this vehicle's first-order response (K, tau, delay) to the "
         "commands (e.g. the file 'rti-nmpc identify --out' wrote)",
     )
-    p.set_defaults(func=_cmd_plot)
+    p.set_defaults(func=_cmd_plot, flight_review=flight_review)
 
+
+def _add_scenarios_parser(sub: Any) -> None:
     p = sub.add_parser(
         "scenarios",
         help="list the built-in scenarios, show one, or start your own from one",
@@ -558,71 +491,17 @@ def build_parser(load_external: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="with --new: replace an existing file")
     p.set_defaults(func=_cmd_scenarios)
 
-    for name, (_, help_text) in EXTERNAL.items():
-        if name == load_external:
-            _load_external(name, sub)
-        else:
-            sp = sub.add_parser(name, help=help_text, add_help=False)
-            sp.set_defaults(func=_external_stub(name))
-    return parser
 
+def add_subcommands(subparsers: Any, *, flight_review: Handler | None = None) -> None:
+    """Register ``sim``, ``compare``, ``plot``, ``scenarios`` and ``profile`` on the front
+    door's sub-parsers (``argparse`` ``add_subparsers()``); each sets ``func(args) -> int``.
 
-def _command_of(argv: Sequence[str]) -> str | None:
-    for a in argv:
-        if not a.startswith("-"):
-            return a
-    return None
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``rti-nmpc``; returns the exit code (0 ok, 2 bad input)."""
-    args_list = list(sys.argv[1:] if argv is None else argv)
-    cmd = _command_of(args_list)
-    try:
-        parser = build_parser(cmd if cmd in EXTERNAL else None)
-    except UsageError as exc:
-        return _error(exc)
-    try:
-        args = parser.parse_args(args_list)
-    except SystemExit as exc:  # argparse already printed usage and the error
-        return int(exc.code) if isinstance(exc.code, int) else 2
-    if getattr(args, "func", None) is None:
-        parser.print_help()
-        return 2
-    notices = None if getattr(args, "quiet", False) else _show_core_notices()
-    try:
-        return int(args.func(args))
-    except UsageError as exc:
-        return _error(exc)
-    except (RtiNmpcError, ValueError) as exc:
-        return _error(exc)
-    except OSError as exc:
-        return _error(f"{exc.filename or ''}: {exc.strerror or exc}" if exc.filename else exc)
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
-    finally:
-        if notices is not None:
-            logging.getLogger(KERNEL_LOGGER).removeHandler(notices)
-
-
-#: the core's logger for its one-time notices (rti_nmpc.kernels: the first compilation)
-KERNEL_LOGGER = "rti_nmpc.kernels"
-
-
-def _show_core_notices() -> logging.Handler:
-    """Show the core's INFO notices on stderr as ``rti-nmpc: ...`` lines (the kernels'
-    first compilation: "compiling the controller kernels, first run only"); the core itself
-    prints nothing. Returns the handler (removed again when the command ends)."""
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter(f"{PROG}: %(message)s"))
-    handler.setLevel(logging.INFO)
-    logger = logging.getLogger(KERNEL_LOGGER)
-    logger.addHandler(handler)
-    if logger.getEffectiveLevel() > logging.INFO:
-        logger.setLevel(logging.INFO)
-    return handler
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    ``flight_review(args) -> int`` draws ``plot`` of a flight log (.tlog/.bin/.ulg, or with
+    --review/--vehicle): :func:`identify.review.plot_command`, passed in by the front door
+    (identify is above sim). Without it such a ``plot`` is a one-line error.
+    """
+    _add_sim_parser(subparsers)
+    _add_compare_parser(subparsers)
+    _add_plot_parser(subparsers, flight_review)
+    _add_scenarios_parser(subparsers)
+    add_profile_parser(subparsers)

@@ -200,56 +200,10 @@ class SimLog:
         :class:`LogFormatError` naming the file and the missing columns."""
         p = Path(path)
         _check_readable(p)
-        try:
-            with p.open(newline="", encoding="utf-8") as fh:
-                reader = csv.reader(fh)
-                header = next(reader, None)
-                if header is None:
-                    raise LogFormatError(f"{p}: empty file, not a log CSV")
-                rows: list[list[str]] = []
-                skipped = 0
-                for row in reader:
-                    if len(row) != len(header):
-                        skipped += 1
-                        continue
-                    rows.append(row)
-                    if len(rows) > MAX_LOG_ROWS:
-                        raise LogFormatError(f"{p}: more rows than a log holds ({MAX_LOG_ROWS})")
-        except LogFormatError:
-            raise
-        except (OSError, UnicodeDecodeError, csv.Error) as exc:
-            raise LogFormatError(f"{p}: cannot read it as a log CSV ({_why(exc)})") from None
-        col = {name: i for i, name in enumerate(header)}
-        need = ["t_s", *STATE_NAMES, *(f"{n}_ref" for n in STATE_NAMES), *INPUT_NAMES]
-        missing = [c for c in need if c not in col]
-        if missing:
-            raise LogFormatError(
-                f"{p}: not a log CSV written by 'rti-nmpc sim --out' / 'fly --log' "
-                f"(missing columns: {', '.join(missing[:6])}{' ...' if len(missing) > 6 else ''})"
-            )
-        n = len(rows)
-
-        def fcol(name: str, scale: float = 1.0) -> Array:
-            if name not in col:
-                return np.full(n, np.nan)
-            i = col[name]
-            return np.array([_float(r[i]) for r in rows], dtype=float) * scale
-
-        def bcol(name: str) -> NDArray[np.bool_]:
-            i = col.get(name)
-            return np.array([i is not None and r[i].strip() == "1" for r in rows], dtype=bool)
-
-        def scol(name: str) -> NDArray[np.str_]:
-            i = col.get(name)
-            return np.array([r[i] if i is not None else "" for r in rows], dtype=str).reshape(n)
-
-        def icol(name: str) -> NDArray[np.int64]:
-            v = fcol(name)
-            return np.where(np.isfinite(v), v, 0).astype(np.int64)
-
-        def block(names: list[str]) -> Array:
-            return np.stack([fcol(c) for c in names], axis=1) if n else np.zeros((0, len(names)))
-
+        header, rows, skipped = _read_csv_rows(p)
+        cols = _CsvColumns(p, header, rows)
+        fcol, bcol, scol, icol, block = cols.floats, cols.bools, cols.strings, cols.ints, cols.block
+        col, n = cols.col, cols.n
         t = fcol("t_s")
         state = block(list(STATE_NAMES))
         meas_names = [f"{s}_meas" for s in STATE_NAMES]
@@ -368,6 +322,72 @@ class SimLog:
                 row += [f"{v:.9g}" for v in self.disturbance[k]]
                 w.writerow(row)
         return p
+
+
+def _read_csv_rows(p: Path) -> tuple[list[str], list[list[str]], int]:
+    """(header, the whole rows, the number of rows of another length skipped) of a log CSV."""
+    try:
+        with p.open(newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            if header is None:
+                raise LogFormatError(f"{p}: empty file, not a log CSV")
+            rows: list[list[str]] = []
+            skipped = 0
+            for row in reader:
+                if len(row) != len(header):
+                    skipped += 1
+                    continue
+                rows.append(row)
+                if len(rows) > MAX_LOG_ROWS:
+                    raise LogFormatError(f"{p}: more rows than a log holds ({MAX_LOG_ROWS})")
+    except LogFormatError:
+        raise
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise LogFormatError(f"{p}: cannot read it as a log CSV ({_why(exc)})") from None
+    return header, rows, skipped
+
+
+class _CsvColumns:
+    """The columns of a log CSV's rows as arrays (a missing column: NaN, False, "" or 0)."""
+
+    def __init__(self, p: Path, header: list[str], rows: list[list[str]]) -> None:
+        self.col = {name: i for i, name in enumerate(header)}
+        need = ["t_s", *STATE_NAMES, *(f"{n}_ref" for n in STATE_NAMES), *INPUT_NAMES]
+        missing = [c for c in need if c not in self.col]
+        if missing:
+            more = " ..." if len(missing) > 6 else ""
+            raise LogFormatError(
+                f"{p}: not a log CSV written by 'rti-nmpc sim --out' / 'fly --log' "
+                f"(missing columns: {', '.join(missing[:6])}{more})"
+            )
+        self.rows = rows
+        self.n = len(rows)
+
+    def floats(self, name: str, scale: float = 1.0) -> Array:
+        if name not in self.col:
+            return np.full(self.n, np.nan)
+        i = self.col[name]
+        return np.array([_float(r[i]) for r in self.rows], dtype=float) * scale
+
+    def bools(self, name: str) -> NDArray[np.bool_]:
+        i = self.col.get(name)
+        return np.array([i is not None and r[i].strip() == "1" for r in self.rows], dtype=bool)
+
+    def strings(self, name: str) -> NDArray[np.str_]:
+        i = self.col.get(name)
+        return np.array([r[i] if i is not None else "" for r in self.rows], dtype=str).reshape(
+            self.n
+        )
+
+    def ints(self, name: str) -> NDArray[np.int64]:
+        v = self.floats(name)
+        return np.where(np.isfinite(v), v, 0).astype(np.int64)
+
+    def block(self, names: list[str]) -> Array:
+        if not self.n:
+            return np.zeros((0, len(names)))
+        return np.stack([self.floats(c) for c in names], axis=1)
 
 
 class LogFormatError(RtiNmpcError, ValueError):

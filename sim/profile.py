@@ -109,8 +109,8 @@ def _horizons(text: str) -> list[int]:
     return out
 
 
-def run_profile(args: argparse.Namespace) -> int:
-    """Handler of ``rti-nmpc profile``."""
+def _check_args(args: argparse.Namespace) -> list[int]:
+    """The horizons; --steps, the output paths and --cpu checked (pinned) before any run."""
     horizons = _horizons(args.horizons)
     if args.steps < 2:
         raise ValueError("--steps: give at least 2 samples")
@@ -123,22 +123,33 @@ def run_profile(args: argparse.Namespace) -> int:
             os.sched_setaffinity(0, {args.cpu})
         except (OSError, ValueError) as exc:
             raise ValueError(f"--cpu {args.cpu}: cannot pin to that CPU ({exc})") from None
-    backends: list[str] = []
-    if args.backend:
-        from .backends import available_backends
+    return horizons
 
-        backends = [b.strip() for b in args.backend.split(",") if b.strip()]
-        avail = available_backends()
-        missing = [b for b in backends if b not in avail]
-        if missing:
-            raise ValueError(
-                f"--backend: not installed: {', '.join(missing)} (available: "
-                f"{', '.join(avail) or 'none'}); pip install 'rti-nmpc[backends]'"
-            )
-    kw: dict[str, Any] = {}
-    name = "circle (nominal plant, paper defaults)"
+
+def _backends(text: str | None) -> list[str]:
+    """--backend's solvers, each installed (else ValueError naming the missing ones)."""
+    if not text:
+        return []
+    from .backends import available_backends
+
+    backends = [b.strip() for b in text.split(",") if b.strip()]
+    avail = available_backends()
+    missing = [b for b in backends if b not in avail]
+    if missing:
+        raise ValueError(
+            f"--backend: not installed: {', '.join(missing)} (available: "
+            f"{', '.join(avail) or 'none'}); pip install 'rti-nmpc[backends]'"
+        )
+    return backends
+
+
+def _setup(args: argparse.Namespace) -> tuple[str, Any, dict[str, Any]]:
+    """(name, NmpcConfig, run_timing's vehicle/reference/x0): the paper's circle by default,
+    else SCENARIO's controller settings; --no-stability applied."""
     from rti_nmpc import NmpcConfig
 
+    kw: dict[str, Any] = {}
+    name = "circle (nominal plant, paper defaults)"
     cfg = NmpcConfig()
     if args.scenario is not None:
         from .scenario import load_scenario
@@ -153,6 +164,24 @@ def run_profile(args: argparse.Namespace) -> int:
         }
     if args.no_stability:
         cfg = cfg.with_(stability_constraint=False)
+    return name, cfg, kw
+
+
+def _write_json(out: dict[str, Any], target: str | None) -> None:
+    if target == "-":
+        json.dump(out, sys.stdout, indent=2)
+        print()
+    elif target is not None:
+        path = Path(target)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(out, indent=2))
+
+
+def run_profile(args: argparse.Namespace) -> int:
+    """Handler of ``rti-nmpc profile``."""
+    horizons = _check_args(args)
+    backends = _backends(args.backend)
+    name, cfg, kw = _setup(args)
     kernels.warm_up()
     results: list[dict[str, Any]] = []
     runs: list[TimingRun] = []
@@ -179,13 +208,7 @@ def run_profile(args: argparse.Namespace) -> int:
         "kernels": "numba" if kernels.HAVE_NUMBA else "numpy",
         "horizons": results,
     }
-    if args.json == "-":
-        json.dump(out, sys.stdout, indent=2)
-        print()
-    elif args.json is not None:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(out, indent=2))
+    _write_json(out, args.json)
     if args.plot is not None:
         plot_profile(runs, args.plot)
     return 0

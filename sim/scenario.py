@@ -68,15 +68,30 @@ from rti_nmpc import (
     Obstacle,
     Reference,
     Vehicle,
-    load_vehicle,
     weight_profile,
 )
 from rti_nmpc.errors import RtiNmpcError
-from rti_nmpc.paths import PATH_KINDS, path_from_mapping
-from rti_nmpc.paths import Path as GeoPath
+from rti_nmpc.paths import PATH_KINDS, ReferencePath, path_from_mapping
 from rti_nmpc.tomlfile import check_keys, expect_table, load_toml, loads_toml
 
 from .plant import Gust, PlantConfig
+from .scenario_values import MAX_SAMPLES as MAX_SAMPLES  # re-exported: the public names
+from .scenario_values import ScenarioValueError as ScenarioValueError
+from .scenario_values import (
+    axis_name,
+    check_controller_types,
+    check_controller_values,
+    check_path_types,
+    check_samples,
+    expected,
+    number,
+    number_or_list,
+    numbers,
+    section,
+    vehicle_from,
+    whole,
+)
+from .scenario_values import toml_type as toml_type
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 CONTROLLER_KINDS = ("nmpc", "sqp", "lbsc")
@@ -100,176 +115,6 @@ def builtin_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-#: the most controller samples one run may have (``duration_s / dt_s``): about 1 GB of log
-MAX_SAMPLES = 1_000_000
-
-
-class ScenarioValueError(RtiNmpcError, ValueError):
-    """A scenario value has the wrong TOML type; the message names ``[table] key``."""
-
-
-def toml_type(value: Any) -> str:
-    """The TOML name of a parsed value's type (for messages): table, array, string, ..."""
-    if isinstance(value, Mapping):
-        return "a table"
-    if isinstance(value, (list, tuple)):
-        return "an array"
-    if isinstance(value, str):
-        return "a string"
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, int):
-        return "an integer"
-    if isinstance(value, float):
-        return "a float"
-    return f"a {type(value).__name__} (date/time)"
-
-
-def _where(where: str) -> str:
-    """``plant.gusts[0].t_start_s`` -> ``[plant.gusts[0]] t_start_s``."""
-    table, dot, key = where.rpartition(".")
-    return f"[{table}] {key}" if dot and table else where
-
-
-def check_samples(duration_s: float, dt_s: float, what: str) -> int:
-    """The number of samples of a run, or a :class:`ScenarioValueError` over :data:`MAX_SAMPLES`.
-
-    ``what`` names the cause in the message (``[scenario] duration_s`` or ``--duration``)."""
-    ratio = duration_s / dt_s if dt_s > 0 else math.inf
-    sep = " " if what.startswith("-") else " = "
-    if not ratio <= MAX_SAMPLES:
-        raise ScenarioValueError(
-            f"{what}{sep}{duration_s:g} s with dt_s = {dt_s:g} s gives {ratio:.3g} samples; "
-            f"at most {MAX_SAMPLES:,} samples per run (shorten the run or raise dt_s)"
-        )
-    return math.floor(ratio + 1e-9)
-
-
-def _check_path_types(ptab: Mapping[str, Any]) -> None:
-    """Each path parameter has the TOML type its kind expects (named ``[path] key``)."""
-    cls = PATH_KINDS.get(str(ptab.get("kind")))
-    if cls is None:
-        return
-    defaults = {f.name: f.default for f in fields(cls) if f.init}  # type: ignore[arg-type]
-    for key, value in ptab.items():
-        if key == "kind" or key not in defaults:
-            continue
-        d = defaults[key]
-        if isinstance(d, tuple):
-            if not isinstance(value, (list, tuple)):
-                raise _expected(f"path.{key}", "an array", value)
-            for i, item in enumerate(value):
-                inner = d[0] if d else None
-                if isinstance(inner, tuple):
-                    _numlist(item, f"path.{key}[{i}]", len(inner))
-                else:
-                    _num(item, f"path.{key}[{i}]")
-        elif isinstance(d, (int, float)) and not isinstance(d, bool):
-            _num(value, f"path.{key}")
-
-
-def _check_controller_types(ct: Mapping[str, Any]) -> None:
-    """Each [controller] NmpcConfig key has the TOML type of its field (named by key)."""
-    for f in fields(NmpcConfig):
-        if f.name not in ct:
-            continue
-        value = ct[f.name]
-        ftype = str(f.type)
-        where = f"controller.{f.name}"
-        if f.name == "osqp":
-            if not isinstance(value, Mapping):
-                raise _expected(where, "a table of OSQP settings", value)
-        elif ftype.startswith("tuple"):
-            if not isinstance(value, (list, tuple)):
-                raise _expected(where, "an array of numbers", value)
-            for i, item in enumerate(value):
-                _num(item, f"{where}[{i}]")
-        elif ftype == "bool":
-            _bool(value, where)
-        elif ftype in ("int", "float"):
-            _num(value, where)
-        elif (
-            isinstance(f.default, str) and ftype != "DeadTimeSetting" and not isinstance(value, str)
-        ):
-            raise _expected(where, "a string", value)
-
-
-def _expected(where: str, what: str, value: Any) -> ScenarioValueError:
-    return ScenarioValueError(f"{_where(where)}: expected {what}, got {toml_type(value)}")
-
-
-def _num(value: Any, where: str, *, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise _expected(where, "a number", value)
-    v = float(value)
-    if not math.isfinite(v):
-        raise ConfigError(_where(where), value, "must be finite")
-    if positive and v <= 0:
-        raise ConfigError(_where(where), value, "must be > 0")
-    if nonneg and v < 0:
-        raise ConfigError(_where(where), value, "must be >= 0")
-    return v
-
-
-def _int(value: Any, where: str, lo: int = 0) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise _expected(where, f"a whole number >= {lo}", value)
-    if value < lo:
-        raise ConfigError(_where(where), value, f"give a whole number >= {lo}")
-    return int(value)
-
-
-def _numlist(value: Any, where: str, n: int) -> tuple[float, ...]:
-    if not isinstance(value, (list, tuple)):
-        raise _expected(where, f"an array of {n} numbers", value)
-    if len(value) != n:
-        raise ConfigError(_where(where), value, f"give a list of {n} numbers")
-    return tuple(_num(v, f"{where}[{i}]") for i, v in enumerate(value))
-
-
-def _num_or_list(value: Any, where: str, n: int, *, positive: bool) -> float | tuple[float, ...]:
-    if isinstance(value, (list, tuple)):
-        vals = _numlist(value, where, n)
-        for v in vals:
-            if (positive and v <= 0) or v < 0:
-                raise ConfigError(
-                    _where(where), value, "every entry must be " + ("> 0" if positive else ">= 0")
-                )
-        return vals
-    return _num(value, where, positive=positive, nonneg=not positive)
-
-
-def _axis(value: Any, where: str) -> str:
-    if value not in ("x", "y", "z"):
-        raise ConfigError(_where(where), value, "use 'x', 'y' or 'z' (inertial axis, z up)")
-    return str(value)
-
-
-def _bool(value: Any, where: str) -> bool:
-    if not isinstance(value, bool):
-        raise _expected(where, "true or false", value)
-    return value
-
-
-def _vehicle(spec: Any, where: str, base: Path | None, source: str) -> Vehicle:
-    if isinstance(spec, Mapping):
-        return Vehicle.from_mapping(spec, source, where)
-    if not isinstance(spec, str) or not spec:
-        raise ConfigError(
-            _where(where), spec, "give a vehicle name (m100), a vehicle TOML path or a table"
-        )
-    if base is not None and (spec.endswith(".toml") or "/" in spec):
-        cand = Path(spec) if Path(spec).is_absolute() else base / spec
-        if cand.is_file():
-            return Vehicle.from_toml(cand)
-    try:
-        return load_vehicle(spec)
-    except FileFormatError as exc:
-        raise ConfigError(
-            _where(where), spec, f"not a built-in vehicle or readable file ({exc})"
-        ) from None
-
-
 @dataclass(frozen=True)
 class Scenario:
     """A resolved, validated scenario (see the module docstring for the file layout).
@@ -279,7 +124,7 @@ class Scenario:
     """
 
     name: str
-    path: GeoPath
+    path: ReferencePath
     v_t: float
     duration_s: float = 40.0
     dt_s: float = 0.1
@@ -296,8 +141,8 @@ class Scenario:
     source: str = "<scenario>"
 
     def __post_init__(self) -> None:
-        _num(self.duration_s, "scenario.duration_s", positive=True)
-        _num(self.dt_s, "scenario.dt_s", positive=True)
+        number(self.duration_s, "scenario.duration_s", positive=True)
+        number(self.dt_s, "scenario.dt_s", positive=True)
         if self.duration_s < self.dt_s:
             raise ConfigError(
                 "[scenario] duration_s",
@@ -305,7 +150,7 @@ class Scenario:
                 f"must be at least one sample period dt_s = {self.dt_s}",
             )
         check_samples(self.duration_s, self.dt_s, "[scenario] duration_s")
-        _num(self.v_t, "timing.v_t", positive=True)
+        number(self.v_t, "timing.v_t", positive=True)
         if self.controller_kind not in CONTROLLER_KINDS:
             raise ConfigError(
                 "[controller] kind",
@@ -445,157 +290,183 @@ def _jsonable(obj: Any) -> Any:
 
 
 # -- parsing ---------------------------------------------------------------------------------
-def _section(
-    data: Mapping[str, Any], key: str, allowed: tuple[str, ...], source: str, required: bool = False
-) -> Mapping[str, Any]:
-    if key not in data:
-        if required:
-            raise FileFormatError(source, f"missing [{key}] table")
-        return {}
-    tab = expect_table(data[key], key, source)
-    check_keys(tab, allowed, key, source)
-    return tab
-
-
-def _parse(data: Mapping[str, Any], source: str, base: Path | None, default_name: str) -> Scenario:
-    check_keys(data, _TOP_KEYS, "top level", source)
-    sc = _section(data, "scenario", _SCENARIO_KEYS, source, required=True)
+def _parse_header(
+    data: Mapping[str, Any], source: str, default_name: str
+) -> tuple[str, str, float, float]:
+    """``[scenario]``: (name, description, duration_s, dt_s), the sample count checked."""
+    sc = section(data, "scenario", _SCENARIO_KEYS, source, required=True)
     name = sc.get("name", default_name)
     if not isinstance(name, str) or not name:
         raise ConfigError("[scenario] name", name, "give a non-empty string")
     desc = sc.get("description", "")
     if not isinstance(desc, str):
         raise ConfigError("[scenario] description", desc, "give a string")
-    duration = _num(sc.get("duration_s", 40.0), "scenario.duration_s", positive=True)
-    dt = _num(sc.get("dt_s", 0.1), "scenario.dt_s", positive=True)
+    duration = number(sc.get("duration_s", 40.0), "scenario.duration_s", positive=True)
+    dt = number(sc.get("dt_s", 0.1), "scenario.dt_s", positive=True)
     check_samples(duration, dt, "[scenario] duration_s")
+    return name, desc, duration, dt
 
-    # path: kind and its parameters (rti_nmpc validates the keys per kind)
+
+def _parse_path(data: Mapping[str, Any], source: str) -> ReferencePath:
+    """``[path]``: kind and its parameters (rti_nmpc validates the keys per kind)."""
+    kinds = ", ".join(sorted(PATH_KINDS))
     ptab = expect_table(data.get("path"), "path", source) if "path" in data else None
     if ptab is None:
-        raise FileFormatError(
-            source, f"missing [path] table (kind = one of {', '.join(sorted(PATH_KINDS))})"
-        )
+        raise FileFormatError(source, f"missing [path] table (kind = one of {kinds})")
     if "kind" not in ptab:
-        raise FileFormatError(source, f"[path] needs kind = one of {', '.join(sorted(PATH_KINDS))}")
+        raise FileFormatError(source, f"[path] needs kind = one of {kinds}")
     if not isinstance(ptab["kind"], str):
-        raise _expected("path.kind", f"one of {', '.join(sorted(PATH_KINDS))}", ptab["kind"])
-    _check_path_types(ptab)
+        raise expected("path.kind", f"one of {kinds}", ptab["kind"])
+    check_path_types(ptab)
     try:
-        path = path_from_mapping(ptab)
+        return path_from_mapping(ptab)
     except ConfigError as exc:
         msg = str(exc)
         raise FileFormatError(source, f"[path] {msg.removeprefix('path.')}") from None
     except (TypeError, ValueError) as exc:
         raise FileFormatError(source, f"[path] {exc}") from None
 
-    tm = _section(data, "timing", _TIMING_KEYS, source)
-    v_t = _num(tm.get("v_t", 0.2), "timing.v_t", positive=True)
-    t0 = _num(tm.get("t0_s", 0.0), "timing.t0_s")
 
-    ini = _section(data, "initial", _INITIAL_KEYS, source)
+def _parse_initial(data: Mapping[str, Any], source: str) -> tuple[float, ...]:
+    """``[initial]``: the state x0 (``state``, or ``position_m`` and ``yaw_rad`` at rest)."""
+    ini = section(data, "initial", _INITIAL_KEYS, source)
     if "state" in ini and ("position_m" in ini or "yaw_rad" in ini):
         raise FileFormatError(source, "[initial] give either state or position_m/yaw_rad, not both")
     if "state" in ini:
-        x0 = _numlist(ini["state"], "initial.state", 8)
-    else:
-        pos = _numlist(ini.get("position_m", [0.0, 0.0, 0.0]), "initial.position_m", 3)
-        yaw = _num(ini.get("yaw_rad", 0.0), "initial.yaw_rad")
-        x0 = (*pos, yaw, 0.0, 0.0, 0.0, 0.0)
+        return numbers(ini["state"], "initial.state", 8)
+    pos = numbers(ini.get("position_m", [0.0, 0.0, 0.0]), "initial.position_m", 3)
+    yaw = number(ini.get("yaw_rad", 0.0), "initial.yaw_rad")
+    return (*pos, yaw, 0.0, 0.0, 0.0, 0.0)
 
-    pl = _section(data, "plant", _PLANT_KEYS, source)
-    gusts: list[Gust] = []
+
+def _parse_gust(g: Any, i: int, source: str) -> Gust:
+    where = f"plant.gusts[{i}]"
+    gt = expect_table(g, where, source)
+    check_keys(gt, _GUST_KEYS, where, source)
+    return Gust(
+        axis=axis_name(gt.get("axis", "y"), f"{where}.axis"),
+        t_start_s=number(gt.get("t_start_s", 0.0), f"{where}.t_start_s"),
+        duration_s=number(gt.get("duration_s", 3.0), f"{where}.duration_s", positive=True),
+        v_max_m_s=number(gt.get("v_max_m_s", 0.2), f"{where}.v_max_m_s"),
+    )
+
+
+def _parse_plant(data: Mapping[str, Any], source: str, base: Path | None) -> PlantConfig:
+    """``[plant]`` with its ``[[plant.gusts]]``."""
+    pl = section(data, "plant", _PLANT_KEYS, source)
     graw = pl.get("gusts", [])
     if not isinstance(graw, list):
         raise FileFormatError(source, "[plant] gusts must be an array of tables [[plant.gusts]]")
-    for i, g in enumerate(graw):
-        gt = expect_table(g, f"plant.gusts[{i}]", source)
-        check_keys(gt, _GUST_KEYS, f"plant.gusts[{i}]", source)
-        gusts.append(
-            Gust(
-                axis=_axis(gt.get("axis", "y"), f"plant.gusts[{i}].axis"),
-                t_start_s=_num(gt.get("t_start_s", 0.0), f"plant.gusts[{i}].t_start_s"),
-                duration_s=_num(
-                    gt.get("duration_s", 3.0), f"plant.gusts[{i}].duration_s", positive=True
-                ),
-                v_max_m_s=_num(gt.get("v_max_m_s", 0.2), f"plant.gusts[{i}].v_max_m_s"),
-            )
-        )
-    plant = PlantConfig(
-        vehicle=_vehicle(pl.get("vehicle", "m100"), "plant.vehicle", base, source),
-        gain_error=_num_or_list(pl.get("gain_error", 1.0), "plant.gain_error", 4, positive=True),
-        gusts=tuple(gusts),
-        noise_std=_num_or_list(pl.get("noise", 0.0), "plant.noise", 8, positive=False),
-        seed=_int(pl.get("seed", 0), "plant.seed"),
+    gusts = tuple(_parse_gust(g, i, source) for i, g in enumerate(graw))
+    return PlantConfig(
+        vehicle=vehicle_from(pl.get("vehicle", "m100"), "plant.vehicle", base, source),
+        gain_error=number_or_list(pl.get("gain_error", 1.0), "plant.gain_error", 4, positive=True),
+        gusts=gusts,
+        noise_std=number_or_list(pl.get("noise", 0.0), "plant.noise", 8, positive=False),
+        seed=whole(pl.get("seed", 0), "plant.seed"),
         delay_s=(
-            _num_or_list(pl["delay_s"], "plant.delay_s", 4, positive=False)
+            number_or_list(pl["delay_s"], "plant.delay_s", 4, positive=False)
             if "delay_s" in pl
             else None
         ),
-        substeps=_int(pl.get("substeps", 10), "plant.substeps", lo=1),
+        substeps=whole(pl.get("substeps", 10), "plant.substeps", lo=1),
     )
 
-    obs: list[Obstacle] = []
+
+def _parse_obstacles(data: Mapping[str, Any], source: str) -> tuple[Obstacle, ...]:
+    """``[[obstacles]]``: center_m [x, y] and the safety radius r_s (radius_m, > 0 m)."""
     oraw = data.get("obstacles", [])
     if not isinstance(oraw, list):
         raise FileFormatError(source, "obstacles must be an array of tables [[obstacles]]")
+    obs: list[Obstacle] = []
     for i, o in enumerate(oraw):
         ot = expect_table(o, f"obstacles[{i}]", source)
         check_keys(ot, _OBSTACLE_KEYS, f"obstacles[{i}]", source)
         if "center_m" not in ot:
             raise FileFormatError(source, f"[obstacles[{i}]] needs center_m = [x, y]")
-        center = _numlist(ot["center_m"], f"obstacles[{i}].center_m", 2)
-        radius = _num(ot.get("radius_m", 0.25), f"obstacles[{i}].radius_m")
+        center = numbers(ot["center_m"], f"obstacles[{i}].center_m", 2)
+        radius = number(ot.get("radius_m", 0.25), f"obstacles[{i}].radius_m")
         if radius <= 0:
             raise ConfigError(
                 f"[obstacles[{i}]] radius_m", radius, "the safety radius r_s must be > 0 m"
             )
         obs.append(Obstacle((center[0], center[1]), radius))
+    return tuple(obs)
 
+
+def _controller_table(data: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """``[controller]`` as a dict, its keys checked (NmpcConfig fields and our extras)."""
+    if "controller" not in data:
+        return {}
     allowed_ctrl = tuple(
         sorted({f.name for f in fields(NmpcConfig)} - set(_CTRL_FORBIDDEN) | set(_CTRL_EXTRA))
     )
-    if "controller" in data:
-        expect_table(data["controller"], "controller", source)
-    ct = dict(data.get("controller", {})) if "controller" in data else {}
-    if "controller" in data:
-        for key, why in _CTRL_FORBIDDEN.items():
-            if key in ct:
-                raise FileFormatError(
-                    source, f"[controller] key {key!r} is not allowed here: {why}"
-                )
-        check_keys(ct, allowed_ctrl, "controller", source)
-    _check_controller_types(ct)
+    expect_table(data["controller"], "controller", source)
+    ct = dict(data["controller"])
+    for key, why in _CTRL_FORBIDDEN.items():
+        if key in ct:
+            raise FileFormatError(source, f"[controller] key {key!r} is not allowed here: {why}")
+    check_keys(ct, allowed_ctrl, "controller", source)
+    return ct
+
+
+@dataclass(frozen=True)
+class _ControllerPart:
+    """What ``[controller]`` gives the :class:`Scenario`."""
+
+    kind: str
+    vehicle: Vehicle
+    nmpc: NmpcConfig
+    sqp_max_iterations: int
+    sqp_tol: float
+
+
+def _parse_controller(
+    data: Mapping[str, Any],
+    source: str,
+    base: Path | None,
+    dt_s: float,
+    obstacles: tuple[Obstacle, ...],
+) -> _ControllerPart:
+    """``[controller]``: kind, vehicle, SQP settings, weight profile and the NmpcConfig."""
+    ct = _controller_table(data, source)
+    check_controller_types(ct)
     kind = ct.pop("kind", "nmpc")
     if not isinstance(kind, str) or kind not in CONTROLLER_KINDS:
         raise ConfigError("[controller] kind", kind, f"use one of: {', '.join(CONTROLLER_KINDS)}")
-    cveh = _vehicle(ct.pop("vehicle", "m100"), "controller.vehicle", base, source)
-    sqp_iter = _int(ct.pop("sqp_max_iterations", 50), "controller.sqp_max_iterations", lo=1)
-    sqp_tol = _num(ct.pop("sqp_tol", 1e-9), "controller.sqp_tol", positive=True)
+    cveh = vehicle_from(ct.pop("vehicle", "m100"), "controller.vehicle", base, source)
+    sqp_iter = whole(ct.pop("sqp_max_iterations", 50), "controller.sqp_max_iterations", lo=1)
+    sqp_tol = number(ct.pop("sqp_tol", 1e-9), "controller.sqp_tol", positive=True)
     profile = ct.pop("profile", "paper")
     if not isinstance(profile, str) or profile not in WEIGHT_PROFILES:
         raise ConfigError(
             "[controller] profile", profile, f"use one of: {', '.join(WEIGHT_PROFILES)}"
         )
     ct = {**weight_profile(profile, cveh), **ct}  # explicit weights override the profile's
-    for key in ("stability_constraint", "obstacle_cost"):
-        if key in ct:
-            _bool(ct[key], f"controller.{key}")
-    for key in ("horizon", "model_substeps"):
-        if key in ct:
-            _int(ct[key], f"controller.{key}", lo=1)
-    for f in fields(NmpcConfig):  # numbers must be numbers (the error names the key)
-        if f.name in ct and isinstance(f.default, float) and not isinstance(f.default, bool):
-            _num(ct[f.name], f"controller.{f.name}")
+    check_controller_values(ct)
     if isinstance(ct.get("osqp"), Mapping):
         ct["osqp"] = dict(ct["osqp"])
     try:
-        nmpc = NmpcConfig.from_mapping({**ct, "dt_s": dt, "obstacles": tuple(obs)})
+        nmpc = NmpcConfig.from_mapping({**ct, "dt_s": dt_s, "obstacles": obstacles})
     except ConfigError as exc:
         raise FileFormatError(source, f"[controller] {exc}") from None
     except TypeError as exc:
         raise FileFormatError(source, f"[controller] wrong type: {exc}") from None
+    return _ControllerPart(str(kind), cveh, nmpc, sqp_iter, sqp_tol)
 
+
+def _parse(data: Mapping[str, Any], source: str, base: Path | None, default_name: str) -> Scenario:
+    """The :class:`Scenario` of a parsed file, table by table (in the order of the file)."""
+    check_keys(data, _TOP_KEYS, "top level", source)
+    name, desc, duration, dt = _parse_header(data, source, default_name)
+    path = _parse_path(data, source)
+    tm = section(data, "timing", _TIMING_KEYS, source)
+    v_t = number(tm.get("v_t", 0.2), "timing.v_t", positive=True)
+    t0 = number(tm.get("t0_s", 0.0), "timing.t0_s")
+    x0 = _parse_initial(data, source)
+    plant = _parse_plant(data, source, base)
+    obs = _parse_obstacles(data, source)
+    ctrl = _parse_controller(data, source, base, dt, obs)
     return Scenario(
         name=name,
         path=path,
@@ -605,12 +476,12 @@ def _parse(data: Mapping[str, Any], source: str, base: Path | None, default_name
         t0_s=t0,
         x0=x0,
         plant=plant,
-        obstacles=tuple(obs),
-        controller_kind=str(kind),
-        controller_vehicle=cveh,
-        nmpc=nmpc,
-        sqp_max_iterations=sqp_iter,
-        sqp_tol=sqp_tol,
+        obstacles=obs,
+        controller_kind=ctrl.kind,
+        controller_vehicle=ctrl.vehicle,
+        nmpc=ctrl.nmpc,
+        sqp_max_iterations=ctrl.sqp_max_iterations,
+        sqp_tol=ctrl.sqp_tol,
         description=desc,
         source=source,
     )

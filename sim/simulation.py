@@ -2,14 +2,17 @@
 
 Sample loop (sample period ``dt``), for ``k = 0 .. n_steps - 1``:
 
-0. RTI only: ``initialize(y_0, 0)`` does the one-time setup before the loop (its time
-   is ``meta["setup_s"]``, not a step time);
-1. the controller receives the measurement ``y_k`` taken at ``t_k`` and returns ``u_k``
-   (the RTI controller's preparation for ``t_k`` already ran after the previous sample,
-   so ``feedback`` is the only work between measurement and command);
+0. ``initialize(y_0, 0)`` does the one-time setup before the loop (its time is
+   ``meta["setup_s"]``, not a step time; the RTI controller's first guess and OSQP setup);
+1. ``feedback(y_k, t_k)``: the controller receives the measurement ``y_k`` taken at ``t_k``
+   and returns ``u_k`` (the RTI controller's preparation for ``t_k`` already ran after the
+   previous sample, so ``feedback`` is the only work between measurement and command; SQP
+   and LBSC do their whole step here);
 2. row ``k`` of the log is written (true state, measurement, reference, ``u_k``, ...);
 3. the plant applies ``u_k`` from ``t_k + delay`` and returns ``y_{k+1}``;
-4. RTI only: ``prepare(t_{k+1})``.
+4. ``prepare(t_{k+1})`` (a no-op for SQP and LBSC).
+
+Every controller is used through the :class:`~rti_nmpc.controller.Controller` protocol.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from rti_nmpc import LbscController, RtiController, SqpController
+from rti_nmpc.controller import Controller
 from rti_nmpc.errors import MeasurementError
 from rti_nmpc.measurement import measurement_problem
 from sim.log import LogRecorder, SimLog
@@ -31,7 +35,7 @@ from sim.scenario import Scenario
 ProgressFn = Callable[[int, int], None]
 
 
-def make_controller(sc: Scenario, realtime: bool = False) -> Any:
+def make_controller(sc: Scenario, realtime: bool = False) -> Controller:
     """The controller of the scenario (nominal model, the scenario's reference).
 
     Offline (``realtime=False``) OSQP's wall-clock time limit is off, so that a simulation
@@ -57,8 +61,12 @@ def make_plant(sc: Scenario) -> Plant:
     return Plant(sc.plant, np.asarray(sc.x0, dtype=float), sc.dt_s, 0.0)
 
 
-def log_meta(sc: Scenario, label: str | None = None) -> dict[str, Any]:
-    """Metadata stored with the log (JSON-able)."""
+def log_meta(
+    sc: Scenario, label: str | None = None, *, source: str = "sim", **extra: Any
+) -> dict[str, Any]:
+    """Metadata stored with the log (JSON-able): the scenario's, ``source`` ("sim", or
+    "mavlink" for a flight) and the caller's ``extra`` keys (a flight: connection, dialect,
+    frame, anchor; JSON-able values)."""
     return {
         "name": label or sc.name,
         "scenario_name": sc.name,
@@ -69,7 +77,8 @@ def log_meta(sc: Scenario, label: str | None = None) -> dict[str, Any]:
         "obstacles": [{"center_m": list(o.center_m), "radius_m": o.radius_m} for o in sc.obstacles],
         "scenario": sc.to_mapping(),
         "controller": sc.controller_mapping(),
-        "source": "sim",
+        "source": source,
+        **extra,
     }
 
 
@@ -85,7 +94,6 @@ def run(sc: Scenario, progress: ProgressFn | None = None, label: str | None = No
     times = sc.dt_s * np.arange(n)  # the run starts at t = 0 (t0_s only shifts the timing law)
     refs = ref.sample(times, psi_hint=float(sc.x0[3])).state
     rec = LogRecorder(log_meta(sc, label))
-    is_rti = isinstance(ctrl, RtiController)
     y = plant.measure()
     problem = measurement_problem(sc.x0, 0.0, sc.nmpc.measurement_bounds)
     if problem is not None:  # every step would be rejected: say so instead of holding
@@ -94,21 +102,16 @@ def run(sc: Scenario, progress: ProgressFn | None = None, label: str | None = No
             "(see [controller] measurement_max_position_m, ..._yaw_rad, ..._velocity_m_s, "
             "..._yaw_rate_rad_s)"
         )
-    prepared = False
-    if is_rti and hasattr(ctrl, "initialize"):
-        # one-time setup (first guess, OSQP setup) outside the loop, as on a vehicle
-        rec.meta["setup_s"] = float(ctrl.initialize(y, float(times[0]) if n else 0.0))
-        prepared = True
+    # one-time setup (first guess, OSQP setup) outside the loop, as on a vehicle
+    rec.meta["setup_s"] = float(ctrl.initialize(y, float(times[0]) if n else 0.0))
     for k in range(n):
         t = float(times[k])
-        res = ctrl.feedback(y, t) if (is_rti and prepared) else ctrl.step(y, t)
+        res = ctrl.feedback(y, t)
         rec.add(t, plant.state, refs[k], res.u0, res, measured=y, wind=plant.wind(t))
         y = plant.step(res.u0, t)
         if not np.all(np.isfinite(plant.state)):
             break
-        if is_rti:
-            ctrl.prepare(t + sc.dt_s)
-            prepared = True
+        ctrl.prepare(t + sc.dt_s)  # (a no-op for the controllers without a preparation)
         if progress is not None:
             progress(k + 1, n)
     return rec.finish()

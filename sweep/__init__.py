@@ -6,8 +6,8 @@ closed loop as ``rti-nmpc sim`` (the scenario loader with the row's keys set, th
 the metrics: :mod:`sweep.task`), run on an embedded Dask cluster or an existing one
 (:mod:`sweep.engine`), written as it goes (:mod:`sweep.store`), then summarized
 (:mod:`sweep.summary`) and drawn (:mod:`sweep.plots`). This package sits above ``sim`` (it
-imports ``sim`` and ``rti_nmpc``; nothing imports it); Dask is imported only by
-:mod:`sweep.engine`.
+imports ``sim`` and ``rti_nmpc``; only the front door :mod:`cli.main` imports it); Dask is
+imported only by :mod:`sweep.engine`.
 
     from sweep.spec import load_sweep
     sw = load_sweep("robustness")          # the built-in study

@@ -8,9 +8,9 @@ Output in DIR (default ``rti-nmpc-out/sweep-<name>``): ``results.parquet`` (or `
 row per (run, controller) with every swept value and metric, written as the sweep goes
 (``rows/``); ``summary.md`` and ``summary.json``; heat maps and CDFs (``*.png``).
 
-Registered in :data:`sim.cli.EXTERNAL`; Dask is imported only when a sweep runs. Bad input is
-one line ``rti-nmpc: error: ...`` and exit 2; Ctrl-C keeps the rows done (exit 130) and
-``--resume`` completes them.
+Registered on the front door by :func:`add_subcommands`; Dask is imported only when a sweep
+runs. Bad input is one line ``rti-nmpc: error: ...`` and exit 2; Ctrl-C keeps the rows done
+(exit 130) and ``--resume`` completes them.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ from .store import FORMATS, ResultStore, have_pyarrow
 from .summary import markdown, summarize, write_summary
 
 
-def add_parser(subparsers: Any) -> None:
-    """Add the ``sweep`` subcommand (the :data:`sim.cli.EXTERNAL` hook)."""
+def add_subcommands(subparsers: Any) -> None:
+    """Register ``sweep`` on the front door's sub-parsers; ``func`` is :func:`cmd_sweep`."""
     p = subparsers.add_parser(
         "sweep",
         help="run a robustness sweep (a grid / random samples over scenario keys) on Dask",
@@ -42,7 +42,12 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--out", metavar="DIR", help="output directory (default rti-nmpc-out/sweep-<name>)"
     )
-    g = p.add_argument_group("cluster")
+    _add_cluster_options(p.add_argument_group("cluster"))
+    _add_output_options(p.add_argument_group("runs and output"))
+    p.set_defaults(func=cmd_sweep)
+
+
+def _add_cluster_options(g: Any) -> None:
     g.add_argument(
         "--workers",
         type=int,
@@ -81,7 +86,9 @@ def add_parser(subparsers: Any) -> None:
         metavar="S",
         help="wait at most S seconds for the scheduler and a first worker (default 30)",
     )
-    o = p.add_argument_group("runs and output")
+
+
+def _add_output_options(o: Any) -> None:
     o.add_argument(
         "--key",
         dest="keys",
@@ -118,7 +125,6 @@ def add_parser(subparsers: Any) -> None:
         help="check the sweep file, print its size and the first row's command, run nothing",
     )
     o.add_argument("-q", "--quiet", action="store_true", help="no progress bar or size line")
-    p.set_defaults(func=cmd_sweep)
 
 
 def _check_options(args: argparse.Namespace, sweep: Sweep) -> list[str] | None:
@@ -161,73 +167,72 @@ def _size_line(sweep: Sweep) -> str:
     )
 
 
-def cmd_sweep(args: argparse.Namespace) -> int:
-    """The ``sweep`` handler (see the module docstring); returns the exit code."""
-    extra = [parse_assignment(k) for k in (args.keys or [])]
-    sweep = load_sweep(args.sweep, extra)
-    axes = _check_options(args, sweep)
-    plots = not args.no_plots
-    if plots:
-        from .plots import available
+def _now_utc() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
-        if not available():
-            raise UsageError(
-                "sweep draws figures with matplotlib: pip install 'rti-nmpc[plot]' "
-                "(or pass --no-plots)"
-            )
-    if args.dry_run:
-        print(_size_line(sweep))
-        print(f"  swept: {', '.join(sweep.swept_keys) or 'nothing'}")
-        print(f"  first row: {sweep.command(0, 0)}")
-        return 0
-    try:
-        import distributed  # noqa: F401
-    except ImportError:
-        raise UsageError("sweep runs on Dask: pip install 'rti-nmpc[sweep]'") from None
-    from .engine import ExecOptions, SweepInterrupted, execute, result_columns
 
+def _check_plots(args: argparse.Namespace) -> bool:
+    """Whether to draw the figures; UsageError when asked for without matplotlib."""
+    if args.no_plots:
+        return False
+    from .plots import available
+
+    if not available():
+        raise UsageError(
+            "sweep draws figures with matplotlib: pip install 'rti-nmpc[plot]' (or pass --no-plots)"
+        )
+    return True
+
+
+def _dry_run(sweep: Sweep) -> int:
+    print(_size_line(sweep))
+    print(f"  swept: {', '.join(sweep.swept_keys) or 'nothing'}")
+    print(f"  first row: {sweep.command(0, 0)}")
+    return 0
+
+
+def _open_store(args: argparse.Namespace, sweep: Sweep, columns: Any) -> ResultStore:
+    """The result store in --out (default rti-nmpc-out/sweep-<name>), opened (or resumed)."""
     fmt = args.format or ("parquet" if have_pyarrow() else "csv")
     out = Path(args.out) if args.out else Path("rti-nmpc-out") / f"sweep-{sweep.name}"
-    store = ResultStore(out, result_columns(sweep), fmt=fmt)
+    store = ResultStore(out, columns, fmt=fmt)
     store.open(
         {
             "name": sweep.name,
             "source": sweep.source,
             "fingerprint": sweep.fingerprint(),
             "rows": sweep.n_rows,
-            "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "written": _now_utc(),
         },
         resume=args.resume,
     )
-    opts = ExecOptions(
-        workers=args.workers,
-        scheduler=args.scheduler,
-        batch_size=args.batch_size,
-        retries=args.retries,
-        progress=not args.quiet,
-        stall_timeout_s=args.stall_timeout,
-        connect_timeout_s=args.connect_timeout,
+    return store
+
+
+def _interrupted(args: argparse.Namespace, sweep: Sweep, store: ResultStore, stats: Any) -> int:
+    """Ctrl-C: the rows done stay on disk; say how to complete them; exit 130."""
+    store.record_execution({**vars(stats), "interrupted": True, "finished": _now_utc()})
+    done = stats.rows_skipped + stats.rows_run
+    out = store.out
+    print(
+        f"{PROG}: interrupted: {done} of {sweep.n_rows} rows are in "
+        f"{out}/{store.parts_dir.name}; "
+        f"continue with: {PROG} sweep {args.sweep} --out {out} --resume",
+        file=sys.stderr,
     )
-    if not args.quiet:
-        print(_size_line(sweep) + f" -> {out}/", file=sys.stderr)
-    try:
-        stats = execute(sweep, store, opts)
-    except SweepInterrupted as exc:
-        store.record_execution(
-            {
-                **vars(exc.stats),
-                "interrupted": True,
-                "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            }
-        )
-        done = exc.stats.rows_skipped + exc.stats.rows_run
-        print(
-            f"{PROG}: interrupted: {done} of {sweep.n_rows} rows are in "
-            f"{out}/{store.parts_dir.name}; "
-            f"continue with: {PROG} sweep {args.sweep} --out {out} --resume",
-            file=sys.stderr,
-        )
-        return 130
+    return 130
+
+
+def _finish(
+    args: argparse.Namespace,
+    sweep: Sweep,
+    store: ResultStore,
+    stats: Any,
+    axes: list[str] | None,
+    plots: bool,
+) -> int:
+    """The results table, figures, summary; print the verdict and the files written."""
+    out = store.out
     results = store.finalize([c.name for c in sweep.controllers])
     cols = store.read_all()
     figures = []
@@ -236,7 +241,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
         figures = save_figures(sweep, cols, out, axes=axes, fmt=args.fig_format, dpi=args.fig_dpi)
     stats_d = dict(vars(stats))
-    stats_d["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    stats_d["finished"] = _now_utc()
     history = store.record_execution(stats_d)
     summary = summarize(sweep, cols, stats_d, history)
     files = [results, *write_summary(out, sweep, summary, figures), *figures]
@@ -247,3 +252,36 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     for f in files:
         print(f"wrote {f}")
     return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """The ``sweep`` handler (see the module docstring); returns the exit code."""
+    extra = [parse_assignment(k) for k in (args.keys or [])]
+    sweep = load_sweep(args.sweep, extra)
+    axes = _check_options(args, sweep)
+    plots = _check_plots(args)
+    if args.dry_run:
+        return _dry_run(sweep)
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise UsageError("sweep runs on Dask: pip install 'rti-nmpc[sweep]'") from None
+    from .engine import ExecOptions, SweepInterrupted, execute, result_columns
+
+    store = _open_store(args, sweep, result_columns(sweep))
+    opts = ExecOptions(
+        workers=args.workers,
+        scheduler=args.scheduler,
+        batch_size=args.batch_size,
+        retries=args.retries,
+        progress=not args.quiet,
+        stall_timeout_s=args.stall_timeout,
+        connect_timeout_s=args.connect_timeout,
+    )
+    if not args.quiet:
+        print(_size_line(sweep) + f" -> {store.out}/", file=sys.stderr)
+    try:
+        stats = execute(sweep, store, opts)
+    except SweepInterrupted as exc:
+        return _interrupted(args, sweep, store, exc.stats)
+    return _finish(args, sweep, store, stats, axes, plots)

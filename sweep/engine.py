@@ -282,123 +282,180 @@ def _execute(
     stats: ExecStats,
     on_rows: Callable[[int], None] | None,
 ) -> ExecStats:
-    from distributed.scheduler import KilledWorker
-
     stats.workers = n_workers
     t_warm = time.perf_counter()
     client.register_plugin(WarmKernels(sweep), name=f"rti-nmpc-warm-{sweep.fingerprint()}")
     stats.warm_s = time.perf_counter() - t_warm
+    return _Execution(sweep, store, opts, client, n_workers, done, todo, stats, on_rows).run()
 
-    bar = _progress(opts, todo, sweep.name)
-    rows = _id_rows(sweep, done)
-    window = max(2, 2 * n_workers)
-    pending: set[Future] = set()
-    ids_of: dict[str, list[dict[str, Any]]] = {}
-    left = todo
-    # keys unique per execution: a key of an earlier execution (e.g. a task Dask gave up on)
-    # may still be known to the scheduler, which would hand back its old result
-    token = f"{sweep.fingerprint()[:8]}-{uuid.uuid4().hex[:8]}"
 
-    def submit_more() -> None:
-        nonlocal left
-        while len(pending) < window and left > 0:
-            size = opts.batch_size or max(1, min(MAX_BATCH, math.ceil(left / (8 * n_workers))))
-            batch = []
-            for _ in range(size):
-                nxt = next(rows, None)
-                if nxt is None:
-                    break
-                batch.append(nxt)
+def _connection_lost(why: str) -> SweepError:
+    return SweepError(
+        f"lost the connection to the Dask scheduler ({why}); the rows done are kept: "
+        "continue with --resume"
+    )
+
+
+class _Execution:
+    """One execution of a sweep on a client: a window of batches in flight (about two per
+    worker), each result merged with its rows' ids and added to the store as it comes."""
+
+    def __init__(
+        self,
+        sweep: Sweep,
+        store: ResultStore,
+        opts: ExecOptions,
+        client: Client,
+        n_workers: int,
+        done: set[tuple[int, str]],
+        todo: int,
+        stats: ExecStats,
+        on_rows: Callable[[int], None] | None,
+    ) -> None:
+        self.sweep, self.store, self.opts, self.client = sweep, store, opts, client
+        self.n_workers, self.stats, self.on_rows = n_workers, stats, on_rows
+        self.rows = _id_rows(sweep, done)
+        self.window = max(2, 2 * n_workers)
+        self.pending: set[Future] = set()
+        self.ids_of: dict[str, list[dict[str, Any]]] = {}
+        self.left = todo
+        self.bar: Any = None
+        # keys unique per execution: a key of an earlier execution (e.g. a task Dask gave up
+        # on) may still be known to the scheduler, which would hand back its old result
+        self.token = f"{sweep.fingerprint()[:8]}-{uuid.uuid4().hex[:8]}"
+
+    def _next_batch(self) -> list[tuple[TaskRow, dict[str, Any]]]:
+        n = self.n_workers
+        size = self.opts.batch_size or max(1, min(MAX_BATCH, math.ceil(self.left / (8 * n))))
+        batch = []
+        for _ in range(size):
+            nxt = next(self.rows, None)
+            if nxt is None:
+                break
+            batch.append(nxt)
+        return batch
+
+    def submit_more(self) -> None:
+        """Fill the window with batches (smaller towards the end, unless --batch-size)."""
+        while len(self.pending) < self.window and self.left > 0:
+            batch = self._next_batch()
             if not batch:
-                left = 0
+                self.left = 0
                 return
-            left -= len(batch)
-            fut = client.submit(
+            self.left -= len(batch)
+            fut = self.client.submit(
                 run_batch,
                 [t for t, _ in batch],
-                bases=sweep.scenarios,
-                retries=opts.retries,
+                bases=self.sweep.scenarios,
+                retries=self.opts.retries,
                 pure=False,
-                key=f"rti-nmpc-sweep-{token}-{stats.tasks}",
+                key=f"rti-nmpc-sweep-{self.token}-{self.stats.tasks}",
             )
-            stats.tasks += 1
-            ids_of[str(fut.key)] = [i for _, i in batch]
-            pending.add(fut)
+            self.stats.tasks += 1
+            self.ids_of[str(fut.key)] = [i for _, i in batch]
+            self.pending.add(fut)
 
-    t_start = time.perf_counter()
-    try:
-        submit_more()
-        while pending:
-            try:
-                finished = wait(
-                    list(pending), timeout=opts.stall_timeout_s, return_when="FIRST_COMPLETED"
+    def wait_some(self) -> list[Future]:
+        """The futures done, within --stall-timeout (else SweepError)."""
+        try:
+            return list(
+                wait(
+                    list(self.pending),
+                    timeout=self.opts.stall_timeout_s,
+                    return_when="FIRST_COMPLETED",
                 ).done
-            except TimeoutError:
-                raise SweepError(
-                    f"no result for {opts.stall_timeout_s:g} s (--stall-timeout): are the "
-                    "workers alive? The rows done are kept; continue with --resume"
-                ) from None
+            )
+        except TimeoutError:
+            raise SweepError(
+                f"no result for {self.opts.stall_timeout_s:g} s (--stall-timeout): are the "
+                "workers alive? The rows done are kept; continue with --resume"
+            ) from None
 
-            for fut in finished:
-                if fut.status in ("lost", "pending"):
-                    # its result was on a worker that died before we fetched it: the
-                    # scheduler computes it again (we still hold the future); keep waiting
-                    continue
-                pending.discard(fut)
-                ids = ids_of.pop(str(fut.key))
-                if fut.status == "finished":
-                    by_key = {(i["run"], i["controller"]): i for i in ids}
-                    out = []
-                    for r in fut.result(timeout=opts.stall_timeout_s):
-                        ctrl = sweep.controllers[r.pop("controller_index")].name
-                        merged = {**by_key[(r["run"], ctrl)], **r}
-                        out.append(merged)
-                        stats.run_time_s += float(r.get("run_time_s") or 0.0)
-                        if r.get("status") != "ok":
-                            stats.rows_error += 1
-                elif fut.status == "error":
-                    exc = fut.exception()
-                    lost = isinstance(exc, KilledWorker)
-                    text = " ".join(f"{type(exc).__name__}: {exc}".split())
-                    out = _failed_rows(ids, "lost" if lost else "error", text)
-                    if lost:
-                        stats.rows_lost += len(out)
-                    else:
-                        stats.rows_error += len(out)
-                else:
-                    raise SweepError(
-                        f"a task was {fut.status} (the scheduler lost it); the rows done are "
-                        "kept: continue with --resume"
-                    )
-                fut.release()
-                store.add(out)
-                stats.rows_run += len(out)
-                if bar is not None:
-                    bar.update(len(out))
-                if on_rows is not None:
-                    on_rows(stats.rows_run)
-            submit_more()
-        stats.wall_s = time.perf_counter() - t_start
-        store.flush()
-    except KeyboardInterrupt:
-        stats.wall_s = time.perf_counter() - t_start
-        store.flush()
-        if pending:
-            client.cancel(list(pending))
-        raise SweepInterrupted(stats) from None
-    except (CancelledError, CommClosedError) as exc:  # the scheduler went away
-        store.flush()
-        raise SweepError(
-            f"lost the connection to the Dask scheduler ({type(exc).__name__}); the rows done "
-            "are kept: continue with --resume"
-        ) from None
-    except BaseException:
-        store.flush()  # whatever stopped the sweep, the rows that came are kept
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-    return stats
+    def _finished_rows(self, fut: Future, ids: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        by_key = {(i["run"], i["controller"]): i for i in ids}
+        out = []
+        for r in fut.result(timeout=self.opts.stall_timeout_s):
+            ctrl = self.sweep.controllers[r.pop("controller_index")].name
+            out.append({**by_key[(r["run"], ctrl)], **r})
+            self.stats.run_time_s += float(r.get("run_time_s") or 0.0)
+            if r.get("status") != "ok":
+                self.stats.rows_error += 1
+        return out
+
+    def _error_rows(self, fut: Future, ids: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        from distributed.scheduler import KilledWorker
+
+        exc = fut.exception()
+        lost = isinstance(exc, KilledWorker)
+        text = " ".join(f"{type(exc).__name__}: {exc}".split())
+        out = _failed_rows(ids, "lost" if lost else "error", text)
+        if lost:
+            self.stats.rows_lost += len(out)
+        else:
+            self.stats.rows_error += len(out)
+        return out
+
+    def collect(self, fut: Future) -> None:
+        """The rows of a done future into the store (a lost result is computed again)."""
+        if fut.status in ("lost", "pending"):
+            # its result was on a worker that died before we fetched it: the scheduler
+            # computes it again (we still hold the future); keep waiting
+            return
+        self.pending.discard(fut)
+        ids = self.ids_of.pop(str(fut.key))
+        if fut.status == "finished":
+            out = self._finished_rows(fut, ids)
+        elif fut.status == "error":
+            out = self._error_rows(fut, ids)
+        elif fut.status == "cancelled" and self.client.status != "running":
+            # the client cancels its futures when the scheduler goes away; that can come
+            # before the closed connection itself is seen
+            raise _connection_lost("the client cancelled the tasks")
+        else:
+            raise SweepError(
+                f"a task was {fut.status} (the scheduler lost it); the rows done are "
+                "kept: continue with --resume"
+            )
+        fut.release()
+        self.store.add(out)
+        self.stats.rows_run += len(out)
+        if self.bar is not None:
+            self.bar.update(len(out))
+        if self.on_rows is not None:
+            self.on_rows(self.stats.rows_run)
+
+    def _loop(self) -> None:
+        self.submit_more()
+        while self.pending:
+            for fut in self.wait_some():
+                self.collect(fut)
+            self.submit_more()
+
+    def run(self) -> ExecStats:
+        """Run every row; Ctrl-C: SweepInterrupted; the rows that came are always kept."""
+        stats, store = self.stats, self.store
+        self.bar = _progress(self.opts, self.left, self.sweep.name)
+        t_start = time.perf_counter()
+        try:
+            self._loop()
+            stats.wall_s = time.perf_counter() - t_start
+            store.flush()
+        except KeyboardInterrupt:
+            stats.wall_s = time.perf_counter() - t_start
+            store.flush()
+            if self.pending:
+                self.client.cancel(list(self.pending))
+            raise SweepInterrupted(stats) from None
+        except (CancelledError, CommClosedError) as exc:  # the scheduler went away
+            store.flush()
+            raise _connection_lost(type(exc).__name__) from None
+        except BaseException:
+            store.flush()  # whatever stopped the sweep, the rows that came are kept
+            raise
+        finally:
+            if self.bar is not None:
+                self.bar.close()
+        return stats
 
 
 def _progress(opts: ExecOptions, total: int, name: str) -> Any:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +103,147 @@ def _grid_of(
     return succ, tail
 
 
+@dataclass(frozen=True)
+class _Out:
+    """Where and how the figures are written."""
+
+    out_dir: Path
+    fmt: str
+    dpi: int
+
+    def save(self, fig: Any, name: str) -> Path:
+        import matplotlib.pyplot as plt
+
+        p = self.out_dir / f"{name}.{self.fmt}"
+        fig.savefig(p, dpi=self.dpi)
+        plt.close(fig)
+        return p
+
+
+def _log_range(data: Sequence[tuple[Any, Any]]) -> tuple[float, float]:
+    """(vmin, vmax) of the positive finite median tail RMSEs over every panel, m."""
+    finite = np.concatenate([d[1][np.isfinite(d[1])].ravel() for d in data] + [np.zeros(0)])
+    pos = finite[finite > 0]
+    vmin = float(pos.min()) if pos.size else 1e-3
+    vmax = float(pos.max()) if pos.size else 1.0
+    if not vmax > vmin:
+        vmax = vmin * 10
+    return vmin, vmax
+
+
+def _show(ax: Any, what: str, succ: Any, tail: Any, vmin: float, vmax: float) -> tuple[Any, Any]:
+    """Draw one panel's cells; returns (the image, the values to annotate)."""
+    from matplotlib.colors import LogNorm
+
+    if what == "success":
+        im = ax.imshow(succ, origin="lower", cmap="RdYlGn", vmin=0.0, vmax=1.0, aspect="auto")
+        return im, succ
+    shown = np.where(np.isinf(tail), vmax, tail)
+    shown = np.where(shown > 0, shown, vmin)
+    im = ax.imshow(
+        shown, origin="lower", cmap="viridis", norm=LogNorm(vmin=vmin, vmax=vmax), aspect="auto"
+    )
+    return im, tail
+
+
+def _annotate(ax: Any, what: str, vals: Any, vmin: float, vmax: float) -> None:
+    """Each cell's value: success in %, the tail RMSE (``div``: the median run diverged)."""
+    from matplotlib.colors import LogNorm
+
+    ny, nx = vals.shape
+    for iy in range(ny):
+        for ix in range(nx):
+            v = vals[iy, ix]
+            if np.isnan(v):
+                continue
+            txt = f"{100 * v:.0f}" if what == "success" else ("div" if np.isinf(v) else f"{v:.2g}")
+            dark = what != "success" and (
+                np.isfinite(v) and float(LogNorm(vmin, vmax)(max(v, vmin))) < 0.4
+            )
+            color = "white" if dark else "black"
+            ax.text(ix, iy, txt, ha="center", va="center", fontsize=6, color=color)
+
+
+def _heatmap(
+    sweep: Sweep,
+    label_of: str,
+    what: str,
+    data: Sequence[tuple[Any, Any]],
+    axes: Sequence[str],
+    labels: tuple[list[str], list[str]],
+    out: _Out,
+) -> Path:
+    """One heat map figure (``what``: success or tail-rmse), one panel per controller."""
+    import matplotlib.pyplot as plt
+
+    xl, yl = labels
+    names = [c.name for c in sweep.controllers]
+    w = max(2.2, 0.3 * len(xl) + 0.8)
+    h = max(1.6, 0.26 * len(yl) + 1.2)
+    fig, axs = plt.subplots(
+        1, len(names), figsize=(w * len(names) + 1.0, h), squeeze=False, constrained_layout=True
+    )
+    vmin, vmax = _log_range(data)
+    im = None
+    for k, (ax, (succ, tail)) in enumerate(zip(axs[0], data, strict=True)):
+        im, vals = _show(ax, what, succ, tail, vmin, vmax)
+        ax.set_title(names[k], fontsize=9)
+        ax.set_xticks(range(len(xl)), xl, fontsize=7, rotation=90 if len(xl) > 8 else 0)
+        ax.set_yticks(range(len(yl)), yl, fontsize=7)
+        ax.set_xlabel(axes[0], fontsize=8)
+        if k == 0 and len(axes) > 1:
+            ax.set_ylabel(axes[1], fontsize=8)
+        if len(xl) * len(yl) <= ANNOTATE_MAX_CELLS:
+            _annotate(ax, what, vals, vmin, vmax)
+    label = "success share" if what == "success" else "median tail RMSE [m]"
+    if im is not None:
+        fig.colorbar(im, ax=list(axs[0]), shrink=0.9, label=label)
+    fig.suptitle(f"{sweep.name}: {label_of}, {label}", fontsize=10)
+    return out.save(fig, f"heatmap-{what}-{_slug(label_of)}")
+
+
+def _heatmaps(
+    sweep: Sweep, cols: Columns, scenario: str, axes: Sequence[str], out: _Out
+) -> list[Path]:
+    """The success and tail-RMSE heat maps of one base scenario."""
+    all_rows = [i for i in range(len(cols["run"])) if cols["scenario"][i] == scenario]
+    xl, yl, _ = _cells(sweep, cols, all_rows, axes)
+    names = [c.name for c in sweep.controllers]
+    data = [_grid_of(sweep, cols, axes, scenario, c, (xl, yl)) for c in names]
+    return [
+        _heatmap(sweep, scenario, what, data, axes, (xl, yl), out)
+        for what in ("success", "tail-rmse")
+    ]
+
+
+def _cdf(sweep: Sweep, cols: Columns, scenario: str, out: _Out) -> Path:
+    """The empirical CDF of the tail RMSE per controller (share of all the group's rows)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.0, 3.4), constrained_layout=True)
+    for c in (c.name for c in sweep.controllers):
+        rows = [
+            i
+            for i in range(len(cols["run"]))
+            if cols["scenario"][i] == scenario and cols["controller"][i] == c
+        ]
+        tails = [cols["rmse_pos_tail_m"][i] for i in rows]
+        t = np.sort(np.array([float(v) for v in tails if v is not None], dtype=float))
+        t = t[np.isfinite(t) & (t > 0)]
+        if not rows or not t.size:
+            continue
+        y = np.arange(1, t.size + 1) / len(rows)
+        ax.step(np.concatenate([[t[0]], t]), np.concatenate([[0.0], y]), where="post", label=c)
+    ax.set_xscale("log")
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("tail RMSE [m]")
+    ax.set_ylabel("share of runs")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(f"{sweep.name}: {scenario}", fontsize=10)
+    return out.save(fig, f"cdf-tail-rmse-{_slug(scenario)}")
+
+
 def save_figures(
     sweep: Sweep,
     cols: Columns,
@@ -114,121 +256,11 @@ def save_figures(
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import LogNorm
-
     axes = list(axes if axes is not None else sweep.heatmap)
+    out = _Out(Path(out_dir), fmt, dpi)
     written: list[Path] = []
-    names = [c.name for c in sweep.controllers]
-    n = len(names)
     for base in sweep.scenarios:
-        slug = _slug(base.label)
         if axes:
-            all_rows = [i for i in range(len(cols["run"])) if cols["scenario"][i] == base.label]
-            xl, yl, _ = _cells(sweep, cols, all_rows, axes)
-            data = [_grid_of(sweep, cols, axes, base.label, c, (xl, yl)) for c in names]
-            w = max(2.2, 0.3 * len(xl) + 0.8)
-            h = max(1.6, 0.26 * len(yl) + 1.2)
-            annotate = len(xl) * len(yl) <= ANNOTATE_MAX_CELLS
-            for what in ("success", "tail-rmse"):
-                fig, axs = plt.subplots(
-                    1, n, figsize=(w * n + 1.0, h), squeeze=False, constrained_layout=True
-                )
-                finite = np.concatenate(
-                    [d[1][np.isfinite(d[1])].ravel() for d in data] + [np.zeros(0)]
-                )
-                pos = finite[finite > 0]
-                vmin = float(pos.min()) if pos.size else 1e-3
-                vmax = float(pos.max()) if pos.size else 1.0
-                if not vmax > vmin:
-                    vmax = vmin * 10
-                im = None
-                for k, (ax, (succ, tail)) in enumerate(zip(axs[0], data, strict=True)):
-                    if what == "success":
-                        im = ax.imshow(
-                            succ, origin="lower", cmap="RdYlGn", vmin=0.0, vmax=1.0, aspect="auto"
-                        )
-                        vals = succ
-                    else:
-                        shown = np.where(np.isinf(tail), vmax, tail)
-                        shown = np.where(shown > 0, shown, vmin)
-                        im = ax.imshow(
-                            shown,
-                            origin="lower",
-                            cmap="viridis",
-                            norm=LogNorm(vmin=vmin, vmax=vmax),
-                            aspect="auto",
-                        )
-                        vals = tail
-                    ax.set_title(names[k], fontsize=9)
-                    ax.set_xticks(range(len(xl)), xl, fontsize=7, rotation=90 if len(xl) > 8 else 0)
-                    ax.set_yticks(range(len(yl)), yl, fontsize=7)
-                    ax.set_xlabel(axes[0], fontsize=8)
-                    if k == 0 and len(axes) > 1:
-                        ax.set_ylabel(axes[1], fontsize=8)
-                    if annotate:
-                        for iy in range(len(yl)):
-                            for ix in range(len(xl)):
-                                v = vals[iy, ix]
-                                if np.isnan(v):
-                                    continue
-                                txt = (
-                                    f"{100 * v:.0f}"
-                                    if what == "success"
-                                    else ("div" if np.isinf(v) else f"{v:.2g}")
-                                )
-                                dark = what != "success" and (
-                                    np.isfinite(v)
-                                    and float(LogNorm(vmin, vmax)(max(v, vmin))) < 0.4
-                                )
-                                ax.text(
-                                    ix,
-                                    iy,
-                                    txt,
-                                    ha="center",
-                                    va="center",
-                                    fontsize=6,
-                                    color="white" if dark else "black",
-                                )
-                label = "success share" if what == "success" else "median tail RMSE [m]"
-                if im is not None:
-                    fig.colorbar(im, ax=list(axs[0]), shrink=0.9, label=label)
-                fig.suptitle(f"{sweep.name}: {base.label}, {label}", fontsize=10)
-                p = out_dir / f"heatmap-{what}-{slug}.{fmt}"
-                fig.savefig(p, dpi=dpi)
-                plt.close(fig)
-                written.append(p)
-        fig, ax = plt.subplots(figsize=(5.0, 3.4), constrained_layout=True)
-        for c in names:
-            rows = [
-                i
-                for i in range(len(cols["run"]))
-                if cols["scenario"][i] == base.label and cols["controller"][i] == c
-            ]
-            t = np.sort(
-                np.array(
-                    [
-                        float(cols["rmse_pos_tail_m"][i])
-                        for i in rows
-                        if cols["rmse_pos_tail_m"][i] is not None
-                    ],
-                    dtype=float,
-                )
-            )
-            t = t[np.isfinite(t) & (t > 0)]
-            if not rows or not t.size:
-                continue
-            y = np.arange(1, t.size + 1) / len(rows)
-            ax.step(np.concatenate([[t[0]], t]), np.concatenate([[0.0], y]), where="post", label=c)
-        ax.set_xscale("log")
-        ax.set_ylim(0, 1.02)
-        ax.set_xlabel("tail RMSE [m]")
-        ax.set_ylabel("share of runs")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
-        ax.set_title(f"{sweep.name}: {base.label}", fontsize=10)
-        p = out_dir / f"cdf-tail-rmse-{slug}.{fmt}"
-        fig.savefig(p, dpi=dpi)
-        plt.close(fig)
-        written.append(p)
+            written += _heatmaps(sweep, cols, base.label, axes, out)
+        written.append(_cdf(sweep, cols, base.label, out))
     return written

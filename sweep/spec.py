@@ -68,25 +68,31 @@ from rti_nmpc.errors import FileFormatError, RtiNmpcError
 from rti_nmpc.tomlfile import check_keys, expect_table, load_toml, loads_toml
 from sim.overrides import (
     assignment_text,
-    parse_key,
     scenario_source,
     scenario_with_keys,
 )
 from sim.scenario import SCENARIO_DIR
 
+from .axes import (
+    ControllerSpec,
+    GridAxis,
+    Link,
+    RandomAxis,
+    SweepFileError,
+    check_key,
+    err,
+    parse_controllers,
+    parse_grid,
+    parse_random,
+    whole,
+)
+
 STUDY_DIR = Path(__file__).parent / "studies"
 
 _TOP_KEYS = ("sweep", "set", "controllers", "grid", "random")
 _SWEEP_KEYS = ("name", "description", "scenario", "seed", "runs", "heatmap", "worst")
-_GRID_KEYS = ("key", "values", "range", "steps", "spacing")
-_RANDOM_KEYS = ("key", "distribution", "low", "high", "mean", "std", "values", "size")
-DISTRIBUTIONS = ("uniform", "loguniform", "normal", "integers", "choice")
 MAX_ROWS = 10_000_000
 SEED_KEY = "plant.seed"
-
-
-class SweepFileError(FileFormatError):
-    """A sweep file that cannot be used; the message names the file, the table and the key."""
 
 
 def builtin_studies() -> list[str]:
@@ -111,13 +117,6 @@ def resolve_sweep_path(spec: str | Path) -> Path:
 
 
 @dataclass(frozen=True)
-class Link:
-    """A controller value taken from the run's value of another key (``{ same_as = KEY }``)."""
-
-    key: str
-
-
-@dataclass(frozen=True)
 class BaseScenario:
     """A base scenario as the workers need it: the parsed file and how the loader names it.
 
@@ -135,78 +134,6 @@ class BaseScenario:
     def scenario(self, keys: Sequence[tuple[str, Any]]) -> Any:
         """The :class:`sim.scenario.Scenario` with ``keys`` set (the strict loader)."""
         return scenario_with_keys(self.data, keys, self.source, self.base_dir, self.stem)
-
-
-@dataclass(frozen=True)
-class ControllerSpec:
-    """A compared controller: a label and its ``[controller]`` keys."""
-
-    name: str
-    keys: tuple[tuple[str, Any], ...] = ()
-
-
-@dataclass(frozen=True)
-class GridAxis:
-    """A grid axis: a scenario key and its values."""
-
-    key: str
-    values: tuple[Any, ...]
-
-
-@dataclass(frozen=True)
-class RandomAxis:
-    """A randomly drawn key: a distribution and its parameters (see the module docstring)."""
-
-    key: str
-    distribution: str
-    low: float | None = None
-    high: float | None = None
-    mean: float | None = None
-    std: float | None = None
-    values: tuple[Any, ...] = ()
-    size: int | None = None
-
-    def draw(self, rng: np.random.Generator) -> Any:
-        """One value (a list of ``size`` values if ``size`` is set)."""
-        n = 1 if self.size is None else self.size
-        out: list[Any] = []
-        for _ in range(n):
-            d = self.distribution
-            if d == "uniform":
-                assert self.low is not None and self.high is not None
-                v: Any = float(rng.uniform(self.low, self.high))
-            elif d == "loguniform":
-                assert self.low is not None and self.high is not None
-                v = float(math.exp(rng.uniform(math.log(self.low), math.log(self.high))))
-            elif d == "normal":
-                assert self.mean is not None and self.std is not None
-                v = float(rng.normal(self.mean, self.std))
-                if self.low is not None:
-                    v = max(v, self.low)
-                if self.high is not None:
-                    v = min(v, self.high)
-            elif d == "integers":
-                assert self.low is not None and self.high is not None
-                v = int(rng.integers(int(self.low), int(self.high), endpoint=True))
-            else:  # choice
-                v = self.values[int(rng.integers(0, len(self.values)))]
-            out.append(v)
-        return out[0] if self.size is None else out
-
-    def support(self) -> tuple[Any, ...]:
-        """Values that span the distribution (used to check the key before the sweep)."""
-        if self.distribution == "choice":
-            return self.values
-        if self.distribution == "normal":
-            lo = self.low if self.low is not None else self.mean
-            hi = self.high if self.high is not None else self.mean
-            vals: tuple[Any, ...] = (self.mean, lo, hi)
-        elif self.distribution == "integers":
-            assert self.low is not None and self.high is not None
-            vals = (int(self.low), int(self.high))
-        else:
-            vals = (self.low, self.high)
-        return tuple([v] * self.size if self.size is not None else v for v in vals)
 
 
 @dataclass(frozen=True)
@@ -379,32 +306,6 @@ def column_value(value: Any, kind: str) -> Any:
 
 
 # -- parsing ---------------------------------------------------------------------------------
-def _err(source: str, msg: str) -> SweepFileError:
-    return SweepFileError(source, msg)
-
-
-def _number(v: Any, where: str, source: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise _err(source, f"{where} = {v!r}: give a finite number")
-    return float(v)
-
-
-def _whole(v: Any, where: str, source: str, lo: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-        raise _err(source, f"{where} = {v!r}: give a whole number >= {lo}")
-    return int(v)
-
-
-def _check_key(key: Any, where: str, source: str) -> str:
-    if not isinstance(key, str) or not key:
-        raise _err(source, f'{where} needs key = "table.name" (a scenario key)')
-    try:
-        parse_key(key)
-    except RtiNmpcError as exc:
-        raise _err(source, f"{where}: {exc}") from None
-    return key
-
-
 def _flatten(tab: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
     """``[set]``'s keys: quoted dotted keys as written, one level of tables joined by dots."""
     out: list[tuple[str, Any]] = []
@@ -415,137 +316,6 @@ def _flatten(tab: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
         else:
             out.append((key, v))
     return out
-
-
-def _round(v: float) -> float:
-    return float(f"{v:.12g}")
-
-
-def _grid(tab: Mapping[str, Any], i: int, source: str) -> GridAxis:
-    where = f"[[grid]] #{i + 1}"
-    check_keys(tab, _GRID_KEYS, f"grid #{i + 1}", source)
-    key = _check_key(tab.get("key"), where, source)
-    where = f"[[grid]] key {key!r}"
-    if "values" in tab and ("range" in tab or "steps" in tab):
-        raise _err(source, f"{where}: give values, or range and steps, not both")
-    if "values" in tab:
-        vals = tab["values"]
-        if not isinstance(vals, list):
-            raise _err(source, f"{where}: values must be an array, e.g. values = [0.5, 1.0]")
-        if not vals:
-            raise _err(source, f"{where}: values is empty; give at least one value")
-        if "spacing" in tab:
-            raise _err(source, f"{where}: spacing goes with range and steps")
-        return GridAxis(key, tuple(vals))
-    if "range" not in tab or "steps" not in tab:
-        raise _err(source, f"{where}: give values = [...], or range = [low, high] and steps")
-    rng = tab["range"]
-    if not isinstance(rng, list) or len(rng) != 2:
-        raise _err(source, f"{where}: range must be [low, high]")
-    lo = _number(rng[0], f"{where} range[0]", source)
-    hi = _number(rng[1], f"{where} range[1]", source)
-    if not lo < hi:
-        raise _err(
-            source,
-            f"{where}: range = [{lo:g}, {hi:g}] is empty; give low < high "
-            "(or values = [x] for one value)",
-        )
-    steps = _whole(tab["steps"], f"{where} steps", source, 2)
-    spacing = tab.get("spacing", "linear")
-    if spacing == "linear":
-        pts = np.linspace(lo, hi, steps)
-    elif spacing == "log":
-        if lo <= 0:
-            raise _err(source, f'{where}: spacing = "log" needs low > 0')
-        pts = np.geomspace(lo, hi, steps)
-    else:
-        raise _err(source, f'{where}: spacing = {spacing!r}; use "linear" or "log"')
-    return GridAxis(key, tuple(_round(float(v)) for v in pts))
-
-
-def _random(tab: Mapping[str, Any], i: int, source: str) -> RandomAxis:
-    check_keys(tab, _RANDOM_KEYS, f"random #{i + 1}", source)
-    key = _check_key(tab.get("key"), f"[[random]] #{i + 1}", source)
-    where = f"[[random]] key {key!r}"
-    dist = tab.get("distribution")
-    if dist not in DISTRIBUTIONS:
-        raise _err(
-            source, f"{where}: distribution = {dist!r}; use one of {', '.join(DISTRIBUTIONS)}"
-        )
-    need = {
-        "uniform": ("low", "high"),
-        "loguniform": ("low", "high"),
-        "normal": ("mean", "std"),
-        "integers": ("low", "high"),
-        "choice": ("values",),
-    }[dist]
-    allowed = (
-        set(need)
-        | {"key", "distribution", "size"}
-        | ({"low", "high"} if dist == "normal" else set())
-    )
-    for k in tab:
-        if k not in allowed:
-            raise _err(
-                source,
-                f"{where}: {k!r} does not go with distribution = {dist!r} "
-                f"(it takes {', '.join(need)})",
-            )
-    for k in need:
-        if k not in tab:
-            raise _err(source, f"{where}: distribution = {dist!r} needs {k}")
-    size = _whole(tab["size"], f"{where} size", source, 1) if "size" in tab else None
-    if dist == "choice":
-        vals = tab["values"]
-        if not isinstance(vals, list) or not vals:
-            raise _err(source, f"{where}: values must be a non-empty array")
-        return RandomAxis(key, dist, values=tuple(vals), size=size)
-    nums = {
-        k: _number(tab[k], f"{where} {k}", source)
-        for k in ("low", "high", "mean", "std")
-        if k in tab
-    }
-    lo, hi = nums.get("low"), nums.get("high")
-    if lo is not None and hi is not None and not lo < hi:
-        raise _err(
-            source, f"{where}: low = {lo:g}, high = {hi:g} is an empty range; give low < high"
-        )
-    if dist == "loguniform" and lo is not None and lo <= 0:
-        raise _err(source, f"{where}: loguniform needs low > 0")
-    if dist == "normal" and not nums["std"] > 0:
-        raise _err(source, f"{where}: std must be > 0")
-    if dist == "integers":
-        for k in ("low", "high"):
-            if not isinstance(tab[k], int) or isinstance(tab[k], bool):
-                raise _err(source, f"{where}: {k} must be a whole number for integers")
-    return RandomAxis(
-        key, dist, low=lo, high=hi, mean=nums.get("mean"), std=nums.get("std"), size=size
-    )
-
-
-def _controllers(raw: Any, source: str) -> tuple[ControllerSpec, ...]:
-    if not isinstance(raw, list) or not raw:
-        raise _err(source, "controllers must be a non-empty array of tables [[controllers]]")
-    out: list[ControllerSpec] = []
-    for i, t in enumerate(raw):
-        tab = expect_table(t, f"controllers #{i + 1}", source)
-        name = tab.get("name")
-        if not isinstance(name, str) or not name.strip():
-            raise _err(source, f'[[controllers]] #{i + 1} needs name = "a label"')
-        if any(c.name == name for c in out):
-            raise _err(source, f"[[controllers]] name {name!r} is used twice; names must differ")
-        keys: list[tuple[str, Any]] = []
-        for k, v in tab.items():
-            if k == "name":
-                continue
-            if isinstance(v, Mapping) and "same_as" in v:
-                if set(v) != {"same_as"} or not isinstance(v["same_as"], str):
-                    raise _err(source, f'[[controllers]] {name!r}: {k} = {{ same_as = "KEY" }}')
-                keys.append((k, Link(v["same_as"])))
-            else:
-                keys.append((k, v))
-        out.append(ControllerSpec(name, tuple(keys)))
-    return tuple(out)
 
 
 def _inline_vehicles(data: dict[str, Any], base: Path) -> None:
@@ -564,7 +334,7 @@ def _inline_vehicles(data: dict[str, Any], base: Path) -> None:
 
 def _base(spec: Any, sweep_dir: Path, source: str) -> BaseScenario:
     if not isinstance(spec, str) or not spec:
-        raise _err(source, f"[sweep] scenario = {spec!r}: give a built-in name or a TOML path")
+        raise err(source, f"[sweep] scenario = {spec!r}: give a built-in name or a TOML path")
     looks_like_path = spec.endswith(".toml") or "/" in spec or "\\" in spec
     target: str | Path = spec
     if looks_like_path and not Path(spec).is_absolute():
@@ -572,7 +342,7 @@ def _base(spec: Any, sweep_dir: Path, source: str) -> BaseScenario:
     try:
         data, src, base_dir, stem = scenario_source(target)
     except RtiNmpcError as exc:
-        raise _err(source, f"[sweep] scenario: {exc}") from None
+        raise err(source, f"[sweep] scenario: {exc}") from None
     _inline_vehicles(data, base_dir)
     builtin = base_dir == SCENARIO_DIR
     command_spec = stem if builtin else str(Path(target).resolve())
@@ -606,6 +376,90 @@ def sweep_from_mapping(
         ) from None
 
 
+def _sweep_table(data: Mapping[str, Any], source: str) -> Mapping[str, Any]:
+    if "sweep" not in data:
+        raise err(source, 'missing [sweep] table (with scenario = "NAME" at least)')
+    sw = expect_table(data["sweep"], "sweep", source)
+    check_keys(sw, _SWEEP_KEYS, "sweep", source)
+    return sw
+
+
+def _text(sw: Mapping[str, Any], key: str, default: str, source: str, empty_ok: bool) -> str:
+    """``[sweep] name`` (a non-empty string) or ``description`` (a string)."""
+    v = sw.get(key, default)
+    if not isinstance(v, str) or (not v and not empty_ok):
+        raise err(source, f"[sweep] {key}: give a {'string' if empty_ok else 'non-empty string'}")
+    return v
+
+
+def _bases(sw: Mapping[str, Any], sweep_dir: Path, source: str) -> tuple[BaseScenario, ...]:
+    """``[sweep] scenario``: one or a list of built-in names / TOML paths, each once."""
+    if "scenario" not in sw:
+        raise err(source, '[sweep] needs scenario = "NAME" (a built-in scenario or a TOML path)')
+    specs = sw["scenario"] if isinstance(sw["scenario"], list) else [sw["scenario"]]
+    if not specs:
+        raise err(source, "[sweep] scenario is an empty list")
+    bases = tuple(_base(s, Path(sweep_dir), source) for s in specs)
+    if len({b.command_spec for b in bases}) != len(bases):
+        raise err(source, "[sweep] scenario names the same scenario twice")
+    return bases
+
+
+def _set_keys(
+    data: Mapping[str, Any], source: str, extra_keys: Sequence[tuple[str, Any]]
+) -> tuple[tuple[str, Any], ...]:
+    """``[set]``'s (key, value) pairs, each key checked; the ``--key`` keys checked too."""
+    set_keys: list[tuple[str, Any]] = []
+    if "set" in data:
+        for k, v in _flatten(expect_table(data["set"], "set", source)):
+            set_keys.append((check_key(k, "[set]", source), v))
+    for k, _ in extra_keys:
+        check_key(k, "--key", source)
+    return tuple(set_keys)
+
+
+def _axes(
+    data: Mapping[str, Any], source: str
+) -> tuple[tuple[GridAxis, ...], tuple[RandomAxis, ...]]:
+    """``[[grid]]`` and ``[[random]]``, each key swept once."""
+    graw = data.get("grid", [])
+    rraw = data.get("random", [])
+    if not isinstance(graw, list) or not isinstance(rraw, list):
+        raise err(source, "grid and random must be arrays of tables [[grid]] / [[random]]")
+    grid = tuple(
+        parse_grid(expect_table(t, f"grid #{i + 1}", source), i, source) for i, t in enumerate(graw)
+    )
+    rand = tuple(
+        parse_random(expect_table(t, f"random #{i + 1}", source), i, source)
+        for i, t in enumerate(rraw)
+    )
+    keys = [a.key for a in grid] + [r.key for r in rand]
+    dup = sorted({k for k in keys if keys.count(k) > 1})
+    if dup:
+        raise err(
+            source, f"key {dup[0]!r} is swept twice ([[grid]] / [[random]]); sweep each key once"
+        )
+    return grid, rand
+
+
+def _heatmap(sw: Mapping[str, Any], keys: list[str], source: str) -> tuple[str, ...]:
+    """``[sweep] heatmap``: one or two swept keys (default: the first two)."""
+    heat = sw.get("heatmap", keys[:2])
+    if not isinstance(heat, list) or not all(isinstance(h, str) for h in heat) or len(heat) > 2:
+        raise err(
+            source,
+            '[sweep] heatmap: give one or two swept keys, e.g. heatmap = ["plant.gain_error", '
+            '"plant.delay_s"]',
+        )
+    for h in heat:
+        if h not in keys:
+            raise err(
+                source,
+                f"[sweep] heatmap: {h!r} is not a swept key (swept: {', '.join(keys) or 'none'})",
+            )
+    return tuple(heat)
+
+
 def _parse(
     data: Mapping[str, Any],
     source: str,
@@ -613,70 +467,22 @@ def _parse(
     default_name: str,
     extra_keys: Sequence[tuple[str, Any]],
 ) -> Sweep:
+    """The :class:`Sweep` of a parsed file, table by table, then checked as a whole."""
     check_keys(data, _TOP_KEYS, "top level", source)
-    if "sweep" not in data:
-        raise _err(source, 'missing [sweep] table (with scenario = "NAME" at least)')
-    sw = expect_table(data["sweep"], "sweep", source)
-    check_keys(sw, _SWEEP_KEYS, "sweep", source)
-    name = sw.get("name", default_name)
-    if not isinstance(name, str) or not name:
-        raise _err(source, "[sweep] name: give a non-empty string")
-    desc = sw.get("description", "")
-    if not isinstance(desc, str):
-        raise _err(source, "[sweep] description: give a string")
-    if "scenario" not in sw:
-        raise _err(source, '[sweep] needs scenario = "NAME" (a built-in scenario or a TOML path)')
-    specs = sw["scenario"] if isinstance(sw["scenario"], list) else [sw["scenario"]]
-    if not specs:
-        raise _err(source, "[sweep] scenario is an empty list")
-    bases = tuple(_base(s, Path(sweep_dir), source) for s in specs)
-    if len({b.command_spec for b in bases}) != len(bases):
-        raise _err(source, "[sweep] scenario names the same scenario twice")
-    seed = _whole(sw.get("seed", 0), "[sweep] seed", source, 0)
-    runs = _whole(sw.get("runs", 1), "[sweep] runs", source, 1)
-    worst = _whole(sw.get("worst", 5), "[sweep] worst", source, 0)
-
-    set_keys: list[tuple[str, Any]] = []
-    if "set" in data:
-        for k, v in _flatten(expect_table(data["set"], "set", source)):
-            set_keys.append((_check_key(k, "[set]", source), v))
-    for k, _ in extra_keys:
-        _check_key(k, "--key", source)
-
-    graw = data.get("grid", [])
-    rraw = data.get("random", [])
-    if not isinstance(graw, list) or not isinstance(rraw, list):
-        raise _err(source, "grid and random must be arrays of tables [[grid]] / [[random]]")
-    grid = tuple(
-        _grid(expect_table(t, f"grid #{i + 1}", source), i, source) for i, t in enumerate(graw)
-    )
-    rand = tuple(
-        _random(expect_table(t, f"random #{i + 1}", source), i, source) for i, t in enumerate(rraw)
-    )
-    keys = [a.key for a in grid] + [r.key for r in rand]
-    dup = sorted({k for k in keys if keys.count(k) > 1})
-    if dup:
-        raise _err(
-            source, f"key {dup[0]!r} is swept twice ([[grid]] / [[random]]); sweep each key once"
-        )
+    sw = _sweep_table(data, source)
+    name = _text(sw, "name", default_name, source, empty_ok=False)
+    desc = _text(sw, "description", "", source, empty_ok=True)
+    bases = _bases(sw, sweep_dir, source)
+    seed = whole(sw.get("seed", 0), "[sweep] seed", source, 0)
+    runs = whole(sw.get("runs", 1), "[sweep] runs", source, 1)
+    worst = whole(sw.get("worst", 5), "[sweep] worst", source, 0)
+    set_keys = _set_keys(data, source, extra_keys)
+    grid, rand = _axes(data, source)
     controllers = (
-        _controllers(data["controllers"], source)
+        parse_controllers(data["controllers"], source)
         if "controllers" in data
         else (ControllerSpec("scenario controller"),)
     )
-    heat = sw.get("heatmap", keys[:2])
-    if not isinstance(heat, list) or not all(isinstance(h, str) for h in heat) or len(heat) > 2:
-        raise _err(
-            source,
-            '[sweep] heatmap: give one or two swept keys, e.g. heatmap = ["plant.gain_error", '
-            '"plant.delay_s"]',
-        )
-    for h in heat:
-        if h not in keys:
-            raise _err(
-                source,
-                f"[sweep] heatmap: {h!r} is not a swept key (swept: {', '.join(keys) or 'none'})",
-            )
     sweep = Sweep(
         name=name,
         source=source,
@@ -684,16 +490,16 @@ def _parse(
         controllers=controllers,
         grid=grid,
         random=rand,
-        set_keys=tuple(set_keys),
+        set_keys=set_keys,
         seed=seed,
         runs=runs,
-        heatmap=tuple(heat),
+        heatmap=_heatmap(sw, [a.key for a in grid] + [r.key for r in rand], source),
         worst=worst,
         description=desc,
         extra_keys=tuple(extra_keys),
     )
     if sweep.n_rows > MAX_ROWS:
-        raise _err(
+        raise err(
             source,
             f"{sweep.n_rows:,} rows (runs x controllers): at most {MAX_ROWS:,}; "
             "shrink the grid or runs",
@@ -711,7 +517,7 @@ def check_sweep(sweep: Sweep) -> None:
         try:
             base.scenario(keys)
         except RtiNmpcError as exc:
-            raise _err(src, f"{blame} on scenario {base.label!r}: {exc}") from None
+            raise err(src, f"{blame} on scenario {base.label!r}: {exc}") from None
 
     p0 = sweep.point(0)
     first = dict(p0.values)

@@ -19,7 +19,7 @@ import numpy as np
 
 from sim.metrics import json_safe
 
-from .spec import Sweep
+from .spec import BaseScenario, Sweep
 
 QUANTILES = (0.5, 0.9, 0.99)
 
@@ -60,6 +60,73 @@ def _params(sweep: Sweep, cols: Columns, i: int) -> dict[str, Any]:
     return {k: cols[k][i] for k in sweep.swept_keys}
 
 
+def _tail_quantiles(tails: np.ndarray) -> dict[str, float | None]:
+    """p50/p90/... (:data:`QUANTILES`, inverted CDF) and max of the tail RMSEs, m."""
+    quant: dict[str, float | None] = {
+        f"p{round(100 * q):d}": (
+            float(np.quantile(tails, q, method="inverted_cdf")) if tails.size else None
+        )
+        for q in QUANTILES
+    }
+    quant["max"] = float(tails.max()) if tails.size else None
+    return quant
+
+
+def _worst_rows(sweep: Sweep, cols: Columns, ran: list[int], ci: int) -> list[dict[str, Any]]:
+    """The ``sweep.worst`` worst runs: failures first, then by tail RMSE (largest first)."""
+    order = sorted(
+        ran, key=lambda i: (bool(cols["success"][i]), -_tail(cols["rmse_pos_tail_m"][i]))
+    )
+    return [
+        {
+            "run": int(cols["run"][i]),
+            "params": _params(sweep, cols, i),
+            "success": bool(cols["success"][i]),
+            "rmse_pos_tail_m": cols["rmse_pos_tail_m"][i],
+            "converge_time_s": cols["converge_time_s"][i],
+            "diverged": cols["diverged"][i],
+            "command": sweep.command(int(cols["run"][i]), ci),
+        }
+        for i in order[: sweep.worst]
+    ]
+
+
+def _group(sweep: Sweep, cols: Columns, base: BaseScenario, ci: int) -> dict[str, Any]:
+    """The summary of one (scenario, controller) group of rows."""
+    ctrl = sweep.controllers[ci]
+    idx = _group_rows(cols, base.label, ctrl.name)
+    ran = [i for i in idx if cols["status"][i] == "ok"]
+    errors = [i for i in idx if cols["status"][i] == "error"]
+    lost = [i for i in idx if cols["status"][i] == "lost"]
+    succ = [i for i in idx if cols["success"][i]]
+    tails = np.array([_tail(cols["rmse_pos_tail_m"][i]) for i in ran], dtype=float)
+    conv = [cols["converge_time_s"][i] for i in ran if cols["converge_time_s"][i] is not None]
+    err_list = [
+        {
+            "run": int(cols["run"][i]),
+            "params": _params(sweep, cols, i),
+            "error": cols["error"][i],
+            "command": sweep.command(int(cols["run"][i]), ci),
+        }
+        for i in (errors + lost)[: max(sweep.worst, 1)]
+    ]
+    return {
+        "scenario": base.label,
+        "controller": ctrl.name,
+        "rows": len(idx),
+        "expected": sweep.n_runs // len(sweep.scenarios),
+        "ran": len(ran),
+        "errors": len(errors),
+        "lost": len(lost),
+        "successes": len(succ),
+        "success_rate": (len(succ) / len(idx)) if idx else None,
+        "tail_rmse_m": _tail_quantiles(tails),
+        "converge_time_median_s": float(np.median(conv)) if conv else None,
+        "worst": _worst_rows(sweep, cols, ran, ci),
+        "error_rows": err_list,
+    }
+
+
 def summarize(
     sweep: Sweep,
     cols: Columns,
@@ -68,67 +135,11 @@ def summarize(
 ) -> dict[str, Any]:
     """The summary as a JSON-ready dict (see the module docstring); ``stats`` is this
     execution's figures, ``history`` every execution's (a resumed sweep has several)."""
-    per_group = sweep.n_runs // len(sweep.scenarios)
-    groups: list[dict[str, Any]] = []
-    for base in sweep.scenarios:
-        for ci, ctrl in enumerate(sweep.controllers):
-            idx = _group_rows(cols, base.label, ctrl.name)
-            ran = [i for i in idx if cols["status"][i] == "ok"]
-            errors = [i for i in idx if cols["status"][i] == "error"]
-            lost = [i for i in idx if cols["status"][i] == "lost"]
-            succ = [i for i in idx if cols["success"][i]]
-            tails = np.array([_tail(cols["rmse_pos_tail_m"][i]) for i in ran], dtype=float)
-            conv = [
-                cols["converge_time_s"][i] for i in ran if cols["converge_time_s"][i] is not None
-            ]
-            quant = {
-                f"p{round(100 * q):d}": (
-                    float(np.quantile(tails, q, method="inverted_cdf")) if tails.size else None
-                )
-                for q in QUANTILES
-            }
-            quant["max"] = float(tails.max()) if tails.size else None
-            order = sorted(
-                ran, key=lambda i: (bool(cols["success"][i]), -_tail(cols["rmse_pos_tail_m"][i]))
-            )
-            worst = [
-                {
-                    "run": int(cols["run"][i]),
-                    "params": _params(sweep, cols, i),
-                    "success": bool(cols["success"][i]),
-                    "rmse_pos_tail_m": cols["rmse_pos_tail_m"][i],
-                    "converge_time_s": cols["converge_time_s"][i],
-                    "diverged": cols["diverged"][i],
-                    "command": sweep.command(int(cols["run"][i]), ci),
-                }
-                for i in order[: sweep.worst]
-            ]
-            err_list = [
-                {
-                    "run": int(cols["run"][i]),
-                    "params": _params(sweep, cols, i),
-                    "error": cols["error"][i],
-                    "command": sweep.command(int(cols["run"][i]), ci),
-                }
-                for i in (errors + lost)[: max(sweep.worst, 1)]
-            ]
-            groups.append(
-                {
-                    "scenario": base.label,
-                    "controller": ctrl.name,
-                    "rows": len(idx),
-                    "expected": per_group,
-                    "ran": len(ran),
-                    "errors": len(errors),
-                    "lost": len(lost),
-                    "successes": len(succ),
-                    "success_rate": (len(succ) / len(idx)) if idx else None,
-                    "tail_rmse_m": quant,
-                    "converge_time_median_s": float(np.median(conv)) if conv else None,
-                    "worst": worst,
-                    "error_rows": err_list,
-                }
-            )
+    groups = [
+        _group(sweep, cols, base, ci)
+        for base in sweep.scenarios
+        for ci in range(len(sweep.controllers))
+    ]
     return json_safe(
         {
             "sweep": sweep.name,

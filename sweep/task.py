@@ -165,7 +165,6 @@ def warm_up(bases: Sequence[BaseScenario], samples: Sequence[tuple[int, Sequence
 def worker_info() -> dict[str, Any]:
     """What a worker can run with (versions; checked before a sweep on a remote cluster)."""
     import rti_nmpc
-    import sim
 
     try:
         import numba
@@ -174,8 +173,7 @@ def worker_info() -> dict[str, Any]:
     except ImportError:
         numba_version = None
     return {
-        "rti_nmpc": getattr(rti_nmpc, "__version__", "?"),
-        "sim": sim.__version__,
+        "rti_nmpc": rti_nmpc.__version__,
         "numba": numba_version,
     }
 

@@ -1,5 +1,9 @@
+import contextlib
 import os
-from collections.abc import Iterator
+import signal
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -12,6 +16,32 @@ from sitl_support import (
     shared_px4_tree,
     sitl_missing_reason,
 )
+
+#: a CPU hog: one busy interpreter per core (bounded by ``timeout`` in the command itself)
+HOG = "import time\nend = time.monotonic() + {s}\nwhile time.monotonic() < end: pass"
+
+
+@contextlib.contextmanager
+def _hog(cores: int = 2, max_s: float = 120.0) -> Iterator[None]:
+    """Both cores busy while the block runs (each hog also quits by itself after ``max_s``)."""
+    procs = [
+        subprocess.Popen([sys.executable, "-c", HOG.format(s=max_s)], start_new_session=True)
+        for _ in range(cores)
+    ]
+    try:
+        yield
+    finally:
+        for p in procs:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
+            p.wait(5.0)
+
+
+@pytest.fixture
+def cpu_hog() -> Callable[..., contextlib.AbstractContextManager[None]]:
+    """``with cpu_hog(): ...`` runs the block with both cores loaded (the hogs are killed)."""
+    return _hog
+
 
 settings.register_profile("ci", deadline=None, derandomize=True, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

@@ -20,7 +20,7 @@ test failure or Ctrl-C; loopback addresses only)::
         px.commander("mode", "auto:loiter")           # px4-commander --instance N ... (bounded)
 
     res = fly_cli(["--connect", ac.serial0, "--scenario", "circle", ...], timeout_s=120,
-                  on_line=lambda line: ...)           # ``python -m bridge fly`` in a subprocess
+                  on_line=lambda line: ...)           # ``python -m cli fly`` in a subprocess
     res.returncode, res.output, res.wall_s, res.lines
 
 * ``find_sitl()`` / ``find_px4_sitl()``: the folder (``$RTI_NMPC_SITL_DIR`` /
@@ -569,7 +569,7 @@ def check_holds_are_not_fallbacks(log: Any, loop: dict[str, Any], metrics: dict[
 # -- running the bridge ---------------------------------------------------------------------------
 @dataclass
 class FlyRun:
-    """A finished ``python -m bridge fly`` subprocess."""
+    """A finished ``python -m cli fly`` (``rti-nmpc fly``) subprocess."""
 
     returncode: int
     lines: list[tuple[float, str]] = field(default_factory=list)  # (wall s since start, line)
@@ -590,11 +590,10 @@ def fly_cli(
     timeout_s: float = 180.0,
     on_line: Callable[[str], None] | None = None,
     command: str = "fly",
-    package: str = "bridge",
     on_start: Callable[[subprocess.Popen[bytes]], None] | None = None,
 ) -> FlyRun:
-    """Run ``python -m <package> <command> ARGS`` (default ``bridge fly``; ``sim identify``
-    is ``rti-nmpc identify``), bounded by ``timeout_s``.
+    """Run ``python -m cli <command> ARGS`` (``rti-nmpc <command>``, default ``fly``), bounded
+    by ``timeout_s``.
 
     Its stdout+stderr are read line by line (each line time-stamped); ``on_line(line)`` is
     called for each, in this thread (fault injection: kill the SITL on "flying ...");
@@ -605,7 +604,7 @@ def fly_cli(
     env = dict(os.environ, PYTHONUNBUFFERED="1", MPLBACKEND="Agg")
     t0 = time.monotonic()
     proc = subprocess.Popen(
-        [sys.executable, "-m", package, command, *args],
+        [sys.executable, "-m", "cli", command, *args],
         cwd=REPO,
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
@@ -661,7 +660,7 @@ def fly_cli(
     run.wall_s = time.monotonic() - t0
     if timed_out:
         raise AssertionError(
-            f"python -m {package} {command} did not finish within {timeout_s:g} s; output:\n"
+            f"python -m cli {command} did not finish within {timeout_s:g} s; output:\n"
             + run.output[-4000:]
         )
     return run

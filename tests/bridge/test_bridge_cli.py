@@ -1,4 +1,10 @@
-"""``rti-nmpc fly`` / ``rti-nmpc plant`` command lines (in-process, loopback, bounded)."""
+"""``rti-nmpc fly`` / ``rti-nmpc plant`` command lines (in-process, loopback, bounded).
+
+The flights through the command line run in-process in lockstep with the stub
+(``bridge.testing.flights_on``: the flight the command builds shares the stub's virtual
+clock); the processes (``python -m cli``) and the plant paced by the wall clock are
+``@pytest.mark.live``.
+"""
 
 import argparse
 import json
@@ -10,10 +16,11 @@ from pathlib import Path
 import pytest
 
 from bridge import cli
-from bridge.testing import fast_thread_switching, start_stub
+from bridge.lockstep import LockstepClock
+from bridge.testing import flights_on, make_stub
+from cli.main import main as front_door
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEED = 6.0  # simulated s per wall s: fast, with slack on a loaded 2-core machine
 
 
 def free_udp_port():
@@ -76,12 +83,10 @@ def test_parsers_register_with_func():
 def test_fly_cli_against_a_sitl_style_stub(tmp_path, capsys):
     """The stub pushes to the bridge's udpin port (like ArduPilot SITL's udpclient output)."""
     port = free_udp_port()
-    with fast_thread_switching():
-        stub = start_stub(
-            "ardupilot", "circle", speedup=SPEED, url=f"udpout:127.0.0.1:{port}", ready_after_s=1.0
-        )
+    stub = make_stub("ardupilot", "circle", url=f"udpout:127.0.0.1:{port}", ready_after_s=1.0)
+    with flights_on(LockstepClock(stub)):
         try:
-            code = cli.main(
+            code = front_door(
                 [
                     "fly",
                     "--connect",
@@ -107,7 +112,7 @@ def test_fly_cli_against_a_sitl_style_stub(tmp_path, capsys):
     doc = json.loads((tmp_path / "m.json").read_text())
     loop = doc["flight"]["loop"]
     assert doc["flight"]["exit_code"] == 0
-    assert doc["metrics"]["samples"] + loop["missed_samples"] == 40 and loop["missed_samples"] <= 2
+    assert doc["metrics"]["samples"] == 40 and loop["missed_samples"] == 0
     assert doc["metrics"]["rmse_pos_m"] < 0.6
     assert any(p.endswith(".tlog") for p in doc["files"])
     assert (tmp_path / "log" / "circle-flight.csv").is_file()
@@ -115,12 +120,10 @@ def test_fly_cli_against_a_sitl_style_stub(tmp_path, capsys):
 
 
 def test_fly_cli_falls_back_to_request_data_stream(tmp_path, capsys):
-    with fast_thread_switching():
-        stub = start_stub(
-            "ardupilot", "circle", speedup=SPEED, ready_after_s=1.0, refuse_message_interval=True
-        )
+    stub = make_stub("ardupilot", "circle", ready_after_s=1.0, refuse_message_interval=True)
+    with flights_on(LockstepClock(stub)):
         try:
-            code = cli.main(
+            code = front_door(
                 [
                     "fly",
                     "--connect",
@@ -142,10 +145,10 @@ def test_fly_cli_falls_back_to_request_data_stream(tmp_path, capsys):
 
 
 def test_fly_cli_with_odometry(capsys):
-    with fast_thread_switching():
-        stub = start_stub("px4", "circle", speedup=SPEED, ready_after_s=1.0)
+    stub = make_stub("px4", "circle", ready_after_s=1.0)
+    with flights_on(LockstepClock(stub)):
         try:
-            code = cli.main(
+            code = front_door(
                 [
                     "fly",
                     "--connect",
@@ -164,20 +167,20 @@ def test_fly_cli_with_odometry(capsys):
 
 
 def test_fly_cli_bad_scenario_exit_2(capsys):
-    assert (
-        cli.main(["fly", "--connect", "udpout:127.0.0.1:9", "--scenario", "no-such-scenario"]) == 2
-    )
+    args = ["fly", "--connect", "udpout:127.0.0.1:9", "--scenario", "no-such-scenario"]
+    assert front_door(args) == 2
     assert "no-such-scenario" in capsys.readouterr().err
 
 
-def test_python_dash_m_bridge_no_heartbeat_exits_4():
-    """``python -m bridge fly`` as a process: a clear error and exit code 4 within the timeout."""
+@pytest.mark.live
+def test_python_dash_m_cli_fly_no_heartbeat_exits_4():
+    """``python -m cli fly`` as a process: a clear error and exit code 4 within the timeout."""
     port = free_udp_port()
     proc = subprocess.run(
         [
             sys.executable,
             "-m",
-            "bridge",
+            "cli",
             "fly",
             "--connect",
             f"udpout:127.0.0.1:{port}",
@@ -194,9 +197,10 @@ def test_python_dash_m_bridge_no_heartbeat_exits_4():
     assert "Traceback" not in proc.stderr
 
 
+@pytest.mark.live
 def test_plant_cli_runs_bounded(capsys):
     port = free_udp_port()
-    code = cli.main(
+    code = front_door(
         [
             "plant",
             "--listen",
@@ -221,15 +225,15 @@ def test_plant_cli_runs_bounded(capsys):
 
 
 def test_plant_cli_bad_gust_exit_2(capsys):
-    assert cli.main(["plant", "--listen", "udpin:127.0.0.1:0", "--gust", "q:1:2"]) == 2
+    assert front_door(["plant", "--listen", "udpin:127.0.0.1:0", "--gust", "q:1:2"]) == 2
     assert "--gust" in capsys.readouterr().err
 
 
 def test_main_rti_nmpc_cli_dispatches_here():
-    """The simulator's ``rti-nmpc`` entry point loads these sub-commands lazily."""
-    sim_cli = pytest.importorskip("sim.cli")
-    parser = sim_cli.build_parser("fly")
+    """The front door (``rti-nmpc``, :mod:`cli.main`) registers these sub-commands."""
+    from cli.main import build_parser
+
+    parser = build_parser()
     a = parser.parse_args(["fly", "--connect", "udpin:127.0.0.1:14550"])
     assert a.func is cli.run_fly
-    parser = sim_cli.build_parser("plant")
     assert parser.parse_args(["plant", "--listen", "udpin:127.0.0.1:14550"]).func is cli.run_plant

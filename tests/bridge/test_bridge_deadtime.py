@@ -12,7 +12,6 @@ from bridge._simapi import compute_metrics, load_scenario, offline_run
 from bridge.testing import fly_against_stub
 
 DURATION = 15.0
-SPEED = 6.0
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +24,6 @@ def _fly(sc, **fly):
         "ardupilot",
         sc,
         duration_s=DURATION,
-        speedup=SPEED,
         stub_overrides={"ready_after_s": 1.0},
         fly_overrides=fly,
     )

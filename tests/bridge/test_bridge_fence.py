@@ -20,8 +20,9 @@ from hypothesis import strategies as st
 from bridge import fence as fz
 from bridge import testing as bt
 from bridge._simapi import Gust, builtin_scenarios, load_scenario
-from bridge.cli import EXIT_CODES, build_parser, main
+from bridge.cli import EXIT_CODES
 from bridge.flight import EXIT_FENCE, Flight, FlyOptions
+from cli.main import build_parser, main
 from identify.excite import excitation_fence
 from rti_nmpc.errors import ConfigError
 
@@ -310,9 +311,7 @@ def test_cli_fence_options_and_exit_code_7_documented(capsys):
     assert args.fence is None and args.no_fence
     assert "  7    geofence" in EXIT_CODES
     for bad in (["--fence", "radius:-1"], ["--fence", "box:2", "--no-fence"]):
-        with pytest.raises(SystemExit) as ei:
-            main(["fly", "--connect", "udpout:127.0.0.1:9", *bad])
-        assert ei.value.code == 2
+        assert main(["fly", "--connect", "udpout:127.0.0.1:9", *bad]) == 2  # argparse's error
     err = capsys.readouterr().err
     assert "--fence: invalid value 'radius:-1'; give a radius > 0 m" in err
     assert "not allowed with argument" in err
@@ -340,7 +339,6 @@ def test_stub_flight_path_outside_the_fence_is_refused_and_nothing_armed(tmp_pat
         "ardupilot",
         sc,
         duration_s=10.0,
-        speedup=6.0,
         stub_overrides=STUB,
         fly_overrides={"fence": "alt:..2.5", "json_path": str(tmp_path / "f.json")},
     )
@@ -361,7 +359,6 @@ def test_stub_flight_vehicle_outside_the_fence_with_origin_local_is_refused():
         "ardupilot",
         sc,
         duration_s=10.0,
-        speedup=6.0,
         stub_overrides={**STUB, "x0": (4.0, 0.0, 0.0, math.pi / 2, 0, 0, 0, 0)},
         fly_overrides={"origin": "local"},
     )
@@ -390,7 +387,6 @@ def test_stub_flight_gust_pushes_the_vehicle_out_hold_land_exit_7(tmp_path):
         "ardupilot",
         sc,
         duration_s=12.0,
-        speedup=6.0,
         stub_overrides={**STUB, "plant": plant},
         fly_overrides={"json_path": str(tmp_path / "f.json")},
         out=None,
@@ -407,8 +403,8 @@ def test_stub_flight_gust_pushes_the_vehicle_out_hold_land_exit_7(tmp_path):
 class _PredictsOut(Flight):
     """A flight whose controller predicts leaving the fence from t = 2 s (the prediction check)."""
 
-    def _controller_step(self, ctrl, lbsc, x, t, prepared):
-        res = super()._controller_step(ctrl, lbsc, x, t, prepared)
+    def controller_step(self, ctrl, lbsc, x, t, prepared):
+        res = super().controller_step(ctrl, lbsc, x, t, prepared)
         if t >= 2.0 - 1e-9 and getattr(res, "x_pred", None) is not None:
             xp = res.x_pred.copy()
             xp[-1, 2] += 50.0  # the last predicted sample 50 m up
@@ -423,7 +419,6 @@ def test_stub_flight_predicted_trajectory_out_hold_land_exit_7(monkeypatch, tmp_
         "ardupilot",
         sc,
         duration_s=10.0,
-        speedup=6.0,
         stub_overrides=STUB,
         fly_overrides={"json_path": str(tmp_path / "f.json")},
     )
@@ -447,7 +442,6 @@ def test_no_fence_flies_through(tmp_path):
         "px4",
         sc,
         duration_s=6.0,
-        speedup=6.0,
         stub_overrides=STUB,
         fly_overrides={"no_fence": True, "json_path": str(tmp_path / "f.json")},
     )

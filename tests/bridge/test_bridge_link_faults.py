@@ -6,6 +6,8 @@
   waited for within --ready-timeout, saying what is missing;
 * after LAND the bridge waits (bounded) for touchdown and disarm and reports them.
 The SITL versions are in tests/sitl/test_sitl_arducopter.py and tests/sitl/test_sitl_px4.py.
+The stub flights run in lockstep (bridge.testing), the faults injected by tick hooks; the TCP
+tests are of the Link alone on the wall clock (each bounded, generous bounds: they catch hangs).
 """
 
 from __future__ import annotations
@@ -20,9 +22,8 @@ from sitl_support import check_holds_are_not_fallbacks
 from bridge import dialect as dl
 from bridge._simapi import load_scenario
 from bridge.mavlink_io import BridgeError, Link, mavutil_v2
-from bridge.testing import fly_against_stub, wait_until
+from bridge.testing import control_s, fly_against_stub, once, wait_until
 
-SPEED = 6.0
 STUB = {"ready_after_s": 1.0}
 
 
@@ -115,17 +116,13 @@ def test_tcp_link_comes_back_when_the_peer_listens_again():
 
 
 def test_stub_gone_mid_flight_exits_4_holds_are_not_fallbacks(circle):
-    def vanish(stub, flight):
-        if wait_until(lambda: len(flight.samples["t"]) >= 30, 20.0):
-            stub.stop()
-
+    vanish = once(lambda stub, flight: control_s(flight) >= 3.0, lambda stub, flight: stub.stop())
     result, _ = fly_against_stub(
         "ardupilot",
         circle,
         duration_s=8.0,
-        speedup=SPEED,
         stub_overrides=STUB,
-        during=vanish,
+        each_tick=vanish,
         fly_overrides={"link_lost_s": 2.0},
     )
     assert result.exit_code == 4, result.message + result.output
@@ -137,33 +134,29 @@ def test_stub_gone_mid_flight_exits_4_holds_are_not_fallbacks(circle):
 
 
 def test_late_telemetry_is_waited_for_within_the_ready_timeout(circle):
-    def late(stub, flight):
-        stub.pause_telemetry(3.0 * SPEED)  # ~3 s of wall time without position/attitude
-
-    result, _ = fly_against_stub(
+    # from the first tick: 3 s without position/attitude
+    late = once(lambda stub, flight: True, lambda stub, flight: stub.pause_telemetry(3.0))
+    result, stub = fly_against_stub(
         "ardupilot",
         circle,
         duration_s=2.0,
-        speedup=SPEED,
         stub_overrides=STUB,
-        during=late,
+        each_tick=late,
         fly_overrides={"stream_timeout_s": 0.5, "quiet": False},
         out=None,
     )
     assert result.exit_code == 0, result.message + result.output
+    assert min(s.t_s for s in stub.setpoints) > 3.0  # it waited for the telemetry first
 
 
 def test_telemetry_never_arriving_names_the_ready_timeout(circle):
-    def never(stub, flight):
-        stub.pause_telemetry(1e6)
-
+    never = once(lambda stub, flight: True, lambda stub, flight: stub.pause_telemetry(1e6))
     result, _ = fly_against_stub(
         "ardupilot",
         circle,
         duration_s=2.0,
-        speedup=SPEED,
         stub_overrides=STUB,
-        during=never,
+        each_tick=never,
         fly_overrides={"stream_timeout_s": 0.3, "ready_timeout_s": 1.5},
     )
     assert result.exit_code == 1, result.message
@@ -172,9 +165,7 @@ def test_telemetry_never_arriving_names_the_ready_timeout(circle):
 
 
 def test_landing_is_waited_for_and_reported(circle):
-    result, stub = fly_against_stub(
-        "ardupilot", circle, duration_s=3.0, speedup=SPEED, stub_overrides=STUB
-    )
+    result, stub = fly_against_stub("ardupilot", circle, duration_s=3.0, stub_overrides=STUB)
     assert result.exit_code == 0, result.message + result.output
     land = result.landing
     assert land["accepted"] and land["touchdown"] and land["disarmed"], land
@@ -190,7 +181,6 @@ def test_landing_timeout_is_reported_and_keeps_the_exit_code(circle):
         "ardupilot",
         circle,
         duration_s=3.0,
-        speedup=SPEED,
         stub_overrides=STUB,
         fly_overrides={"land_timeout_s": 0.05},
     )

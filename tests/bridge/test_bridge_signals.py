@@ -2,9 +2,11 @@
 ends like Ctrl-C: zero-velocity hold, then the exit action (LAND), the logs on disk, and an exit
 code of 128 + the signal number (issue 12, item 1).
 
-The CLI runs in a subprocess (``python -m sim.cli ...`` as a user would start it) against the
+The CLI runs in a subprocess (``python -m cli ...`` as a user would start it) against the
 plant stub in a thread of the test process, so the test sees what the stub received. Every wait
-is bounded (the subprocess is killed after its timeout).
+is bounded (the subprocess is killed after its timeout). Real processes, real signals and the
+stub paced by the wall clock: these carry ``@pytest.mark.live`` (the in-process twin of the
+hold-then-land path, lockstep, is test_bridge_flight.py::test_ctrl_c_holds_then_lands).
 """
 
 from __future__ import annotations
@@ -20,20 +22,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge._simapi import SimLog
+from bridge._simapi import SimLog, load_scenario
 from bridge.signals import exit_code_for
 from bridge.testing import LOOPBACK, start_stub, wait_until
 from identify.logs import read_any
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEED = 10.0
+SPEED = 5.0  # x10 was too fast for a process under a CPU hog (breaks in the setpoint stream)
 SIGNALS = [signal.SIGINT, signal.SIGTERM, signal.SIGHUP]
 
 
 def start_cli(args: list[str]) -> subprocess.Popen[str]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen(
-        [sys.executable, "-m", "sim.cli", *args],
+        [sys.executable, "-m", "cli", *args],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -81,6 +83,7 @@ def check_hold_then_land(stub) -> None:
     assert float(stub.state[2]) < 0.2
 
 
+@pytest.mark.live
 @pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: signal.Signals(s).name)
 def test_fly_signal_holds_lands_and_writes_the_logs(sig, tmp_path):
     stub = start_stub("ardupilot", "circle", speedup=SPEED, ready_after_s=1.0)
@@ -122,8 +125,10 @@ def test_fly_signal_holds_lands_and_writes_the_logs(sig, tmp_path):
     tlog = logdir / "circle-flight.tlog"
     rec = read_any(tlog)
     assert rec.cmd_t.size > 40 and rec.meas[0][0].size > 100
+    if sig != signal.SIGINT:
+        return  # the identification of the log, once (a process of its own: seconds)
     ident = subprocess.run(
-        [sys.executable, "-m", "sim.cli", "identify", "--log", str(tlog), "--axes", "u,v"],
+        [sys.executable, "-m", "cli", "identify", "--log", str(tlog), "--axes", "u,v"],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -133,6 +138,7 @@ def test_fly_signal_holds_lands_and_writes_the_logs(sig, tmp_path):
     assert "u: K =" in ident.stdout
 
 
+@pytest.mark.live
 @pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: signal.Signals(s).name)
 def test_identify_connect_signal_holds_lands_and_keeps_the_tlog(sig, tmp_path):
     stub = start_stub("ardupilot", None, speedup=SPEED, ready_after_s=1.0)
@@ -162,6 +168,7 @@ def test_identify_connect_signal_holds_lands_and_keeps_the_tlog(sig, tmp_path):
     assert str(tlog) in text
 
 
+@pytest.mark.live
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
 def test_plant_stops_on_signal_with_its_code(sig):
     proc = start_cli(["plant", "--listen", f"udpin:{LOOPBACK}:0", "--speedup", "5"])
@@ -179,40 +186,39 @@ def test_plant_stops_on_signal_with_its_code(sig):
 
 def test_streamed_log_holds_the_rows_on_disk_before_the_end(tmp_path):
     """The flight log is streamed: during the flight the .csv on disk grows (a crash loses at
-    most the last second) and the recorder holds only the rows since its last flush."""
-    from bridge.testing import fly_against_stub
-    from sim.scenario import load_scenario
+    most the last second) and the recorder holds only the rows since its last flush (lockstep:
+    looked at after exactly 80 samples)."""
+    from bridge.testing import fly_against_stub, once
 
     sc = load_scenario("circle").with_overrides(duration_s=12.0)
     seen: dict[str, int] = {}
 
     def watch(stub, flight):
         csv = tmp_path / "circle-flight.csv"
-        if wait_until(lambda: len(flight.samples["t"]) >= 80, 30.0):
-            rec = flight._rec_partial
-            seen["in_memory"] = len(rec._rows["t"])
-            seen["total"] = len(rec)
-            seen["csv_rows"] = len(csv.read_text().splitlines()) - 1 if csv.exists() else 0
+        rec = flight.recorder
+        seen["in_memory"] = len(rec._rows["t"])
+        seen["total"] = len(rec)
+        seen["csv_rows"] = len(csv.read_text().splitlines()) - 1 if csv.exists() else 0
 
     result, _ = fly_against_stub(
         "ardupilot",
         sc,
         duration_s=12.0,
-        speedup=6.0,
         stub_overrides={"ready_after_s": 1.0},
         fly_overrides={"log_dir": str(tmp_path)},
-        during=watch,
+        each_tick=once(lambda stub, flight: len(flight.samples["t"]) >= 80, watch),
     )
     assert result.exit_code == 0, result.message + result.output
-    assert seen["total"] >= 80
-    # at x6 one wall second is ~60 samples: at most that many (plus slack) only in memory
-    assert seen["in_memory"] <= 90, seen
-    assert seen["csv_rows"] >= seen["total"] - 90 and seen["csv_rows"] > 0, seen
+    assert seen["total"] == 80
+    # flushed once a second of the flight's clock: 10 samples (plus one) at most only in memory
+    assert seen["in_memory"] <= 11, seen
+    assert seen["csv_rows"] == seen["total"] - seen["in_memory"] and seen["csv_rows"] > 0, seen
     log = SimLog.load(tmp_path / "circle-flight.npz")
     np.testing.assert_array_equal(log.t, result.log.t)
     assert len(log) == 120
 
 
+@pytest.mark.live
 def test_a_killed_flight_leaves_the_csv_and_tlog_up_to_the_last_second(tmp_path):
     """SIGKILL cannot be handled: what is on disk then is what streaming left there, the rows
     up to about the last second (x6: ~60 samples) in the .csv and whole records in the .tlog."""

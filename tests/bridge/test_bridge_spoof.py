@@ -3,22 +3,21 @@
 
 The "spoofer" is a second UDP socket on loopback sending unsigned frames with the vehicle's
 system/component id straight to the bridge's port, while the ArduPilot stub (the real vehicle)
-keeps flying. Every flight is bounded (the harness' watchdog).
+keeps flying. The flights run in lockstep with the stub (bridge.testing) and the spoofer sends
+from a tick hook, at exact virtual times. Every flight is bounded (the harness' watchdog).
 """
 
 from __future__ import annotations
 
 import socket
-import time
 
 import pytest
 
 from bridge import dialect as dl
 from bridge._simapi import load_scenario
 from bridge.mavlink_io import mavutil_v2
-from bridge.testing import fly_against_stub, wait_until
+from bridge.testing import control_s, fly_against_stub, once
 
-SPEED = 6.0
 STUB = {"ready_after_s": 1.0}
 
 
@@ -27,37 +26,43 @@ def circle():
     return load_scenario("circle").with_overrides(duration_s=8.0)
 
 
-def spoofer(make_frames, *, after_samples: int = 20, period_s: float = 0.05, count: int = 400):
-    """A ``during`` helper: once the flight has ``after_samples`` control samples, send the
-    frames ``make_frames(fake_mav, flight)`` from a second socket every ``period_s``."""
+@pytest.fixture
+def sock():
+    """The spoofer's UDP socket (closed after the test)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    yield s
+    s.close()
+
+
+def spoofer(sock, make_frames, *, after_samples=20, period_s=0.05, count=400):
+    """A tick hook: once the flight has ``after_samples`` control samples, send the frames
+    ``make_frames(fake_mav, flight)`` from ``sock`` every ``period_s`` (virtual s), at most
+    ``count`` times."""
     mavutil = mavutil_v2()
+    fake = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)  # the vehicle's ids
+    state = {"next_s": None, "sent": 0}
 
-    def run(stub, flight):
-        if not wait_until(lambda: len(flight.samples["t"]) >= after_samples, 30.0):
+    def hook(stub, flight):
+        if state["sent"] >= count or len(flight.samples["t"]) < after_samples:
             return
-        port = flight.link.local_port
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        fake = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)  # the vehicle's ids
-        try:
-            for _ in range(count):
-                if flight.stop_requested:
-                    break
-                for m in make_frames(fake, flight):
-                    sock.sendto(m.pack(fake), ("127.0.0.1", port))
-                time.sleep(period_s)
-        finally:
-            sock.close()
+        if state["next_s"] is not None and stub.t < state["next_s"] - 1e-9:
+            return
+        state["next_s"] = stub.t + period_s
+        state["sent"] += 1
+        for m in make_frames(fake, flight):
+            sock.sendto(m.pack(fake), ("127.0.0.1", flight.link.local_port))
 
-    return run
+    hook.state = state
+    return hook
 
 
-def test_spoofed_heartbeat_in_another_mode_is_a_conflict_answered_by_hold_and_land(circle):
+def test_spoofed_heartbeat_in_another_mode_is_a_conflict_answered_by_hold_and_land(circle, sock):
     loiter = dl.COPTER_MODES["LOITER"]
-    during = spoofer(
-        lambda fake, flight: [fake.heartbeat_encode(2, 3, 217, loiter, 4)], period_s=0.3
+    hook = spoofer(
+        sock, lambda fake, flight: [fake.heartbeat_encode(2, 3, 217, loiter, 4)], period_s=0.3
     )
     result, stub = fly_against_stub(
-        "ardupilot", circle, duration_s=8.0, speedup=SPEED, stub_overrides=STUB, during=during
+        "ardupilot", circle, duration_s=8.0, stub_overrides=STUB, each_tick=hook
     )
     assert result.exit_code == 8, result.message + result.output
     assert "two sources claim to be system 1" in result.message
@@ -72,12 +77,12 @@ def test_spoofed_heartbeat_in_another_mode_is_a_conflict_answered_by_hold_and_la
 
 
 def test_a_real_mode_change_still_stops_commanding_with_exit_3(circle):
-    def pilot(stub, flight):
-        if wait_until(lambda: len(flight.samples["t"]) >= 20, 30.0):
-            stub.set_mode_external("LOITER")
-
+    pilot = once(
+        lambda stub, flight: control_s(flight) >= 2.0,
+        lambda stub, flight: stub.set_mode_external("LOITER"),
+    )
     result, stub = fly_against_stub(
-        "ardupilot", circle, duration_s=8.0, speedup=SPEED, stub_overrides=STUB, during=pilot
+        "ardupilot", circle, duration_s=8.0, stub_overrides=STUB, each_tick=pilot
     )
     assert result.exit_code == 3, result.message + result.output
     assert result.link["heartbeat_conflicts"] == 0
@@ -85,7 +90,7 @@ def test_a_real_mode_change_still_stops_commanding_with_exit_3(circle):
 
 
 @pytest.mark.parametrize("time_ms", ["real", "future"])
-def test_implausible_telemetry_is_rejected_counted_and_named(circle, time_ms):
+def test_implausible_telemetry_is_rejected_counted_and_named(circle, time_ms, sock):
     def frames(fake, flight):
         lp = flight.link.state.local_position
         if time_ms == "future":  # a plausible position 1000 s ahead of the vehicle's clock
@@ -93,16 +98,15 @@ def test_implausible_telemetry_is_rejected_counted_and_named(circle, time_ms):
         t = lp.msg.time_boot_ms if lp else 0
         return [fake.local_position_ned_encode(t, 1e20, 1e20, -1e20, 0, 0, 0)]
 
+    hook = spoofer(sock, frames, period_s=0.02)
     result, _ = fly_against_stub(
-        "ardupilot",
-        circle,
-        duration_s=8.0,
-        speedup=SPEED,
-        stub_overrides=STUB,
-        during=spoofer(frames, period_s=0.02),
+        "ardupilot", circle, duration_s=8.0, stub_overrides=STUB, each_tick=hook
     )
     assert result.exit_code == 0, result.message + result.output
-    assert result.link["rx_implausible"] > 20
+    # every one of the ~300 sent (6 s of control at 50 Hz) is rejected (the "future" ones
+    # up to CLOCK_JUMP_CONFIRM in a row: the stub's own telemetry in between resets the count)
+    assert hook.state["sent"] > 250
+    assert result.link["rx_implausible"] == hook.state["sent"]
     assert "rejected as implausible" in result.output
     why = " ".join(result.link["implausible"])
     assert ("position 1e+20 m" if time_ms == "real" else "off the vehicle clock") in why
@@ -116,7 +120,6 @@ def test_signing_key_only_on_the_vehicle_is_named(circle):
         "ardupilot",
         circle,
         duration_s=2.0,
-        speedup=SPEED,
         stub_overrides={**STUB, "signing_key": key},
         fly_overrides={"stream_timeout_s": 0.3, "ready_timeout_s": 1.5},
     )
@@ -127,26 +130,25 @@ def test_signing_key_only_on_the_vehicle_is_named(circle):
 
 
 def test_missed_samples_are_warned_about_while_flying_and_in_the_summary(circle):
-    """A controller step slowed to 30 ms of wall time, at x6 (a 0.1 s sample is 17 ms): the
-    loop runs late and skips samples; the console says so while flying and at the end, and
-    names the speed-up."""
+    """A controller step slowed to 180 ms of the flight's clock (lockstep: the stub flies on
+    meanwhile), a 0.1 s sample period: the loop runs late and skips samples; the console says
+    so while flying and at the end, and names the vehicle clock's rate."""
 
     def slow(stub, flight):
-        orig = flight._controller_step
+        orig = flight.controller_step
 
         def slowed(*args, **kwargs):
-            time.sleep(0.03)
+            flight.clock.sleep(0.18)
             return orig(*args, **kwargs)
 
-        flight._controller_step = slowed
+        flight.controller_step = slowed
 
     result, _ = fly_against_stub(
         "ardupilot",
         circle,
         duration_s=6.0,
-        speedup=SPEED,
         stub_overrides=STUB,
-        during=slow,
+        each_tick=once(lambda stub, flight: True, slow),
         out=None,
         fly_overrides={"quiet": True},
     )
@@ -156,8 +158,39 @@ def test_missed_samples_are_warned_about_while_flying_and_in_the_summary(circle)
     out = result.output
     assert "WARNING: missed" in out and "so far" in out  # while flying
     assert f"missed {missed} of" in out  # in the summary
-    assert "cannot keep up with the vehicle clock at x" in out
+    assert "cannot keep up with the control period" in out  # a vehicle clock at x1
     assert out.count("so far") <= 3  # rate-limited
+
+
+@pytest.mark.live  # the stub paced by the wall clock at x6: the speed-up is named
+def test_missed_samples_against_a_faster_vehicle_clock_name_its_speed_up(circle):
+    """A controller step slowed to 30 ms of wall time, at x6 (a 0.1 s sample is 17 ms)."""
+    import time
+
+    def slow(stub, flight):
+        orig = flight.controller_step
+
+        def slowed(*args, **kwargs):
+            time.sleep(0.03)
+            return orig(*args, **kwargs)
+
+        flight.controller_step = slowed
+
+    result, _ = fly_against_stub(
+        "ardupilot",
+        circle,
+        duration_s=6.0,
+        lockstep=False,
+        speedup=6.0,
+        stub_overrides=STUB,
+        during=slow,
+        fly_overrides={"quiet": True},
+    )
+    assert result.exit_code == 0, result.message + result.output
+    missed = result.loop["missed_samples"]
+    assert missed >= 10, result.loop
+    assert f"missed {missed} of" in result.output
+    assert "cannot keep up with the vehicle clock at x" in result.output
 
 
 class _Hb:

@@ -1,16 +1,21 @@
-"""The plant stub's autopilot rules, driven by a bare MAVLink client over loopback (bounded)."""
+"""The plant stub's autopilot rules, driven by a bare MAVLink client over loopback (bounded).
+
+The client's Link and the stub share a lockstep clock (bridge.lockstep): every wait of the
+client is simulated time, so the rules are checked at exact simulated times whatever the
+load; one live test runs the stub in its own thread at a speed-up against the wall clock.
+"""
 
 import math
+import time
 
 import numpy as np
 import pytest
 
 from bridge import dialect as dl
 from bridge import setpoint as sp
+from bridge.lockstep import LockstepClock
 from bridge.mavlink_io import Link
-from bridge.testing import fast_thread_switching, start_stub, wait_until
-
-SPEED = 8.0
+from bridge.testing import make_stub, start_stub
 
 
 @pytest.fixture
@@ -20,22 +25,22 @@ def make():
     def _make(dialect="ardupilot", **kw):
         kw.setdefault("ready_after_s", 0.5)
         client_key = kw.pop("client_key", None)
-        stub = start_stub(dialect, "circle", speedup=kw.pop("speedup", SPEED), **kw)
-        link = Link(f"udpout:127.0.0.1:{stub.local_port}", signing_key=client_key)
+        stub = make_stub(dialect, "circle", **kw)
+        clock = LockstepClock(stub)
+        link = Link(f"udpout:127.0.0.1:{stub.local_port}", signing_key=client_key, clock=clock)
         made.append((stub, link))
         link.wait_heartbeat(3.0)
         return stub, link
 
-    with fast_thread_switching():
-        yield _make
+    yield _make
     for stub, link in made:
         link.close()
         stub.stop()
 
 
 def vwait(link, pred, sim_s):
-    """Wait ``sim_s`` simulated seconds (at SPEED) plus slack for ``pred``."""
-    return link.wait_for(pred, sim_s / SPEED + 1.0)
+    """Wait at most ``sim_s`` simulated seconds for ``pred`` (the link's clock is the stub's)."""
+    return link.wait_for(pred, sim_s)
 
 
 def send_velocity(link, cmd_flu, psi=0.0, frame=sp.MAV_FRAME_LOCAL_NED, mask=None):
@@ -56,7 +61,7 @@ def stream_for(link, cmd, sim_s, **kw):
     """Send ``cmd`` at 10 Hz of simulated time for ``sim_s`` simulated seconds."""
     for _ in range(round(sim_s / 0.1)):
         send_velocity(link, cmd, **kw)
-        link.wait_for(lambda: False, 0.1 / SPEED)
+        link.wait_for(lambda: False, 0.1)
 
 
 def test_ardupilot_streams_off_until_requested(make):
@@ -105,7 +110,9 @@ def test_ardupilot_guided_rules(make):
     assert stub.state[1] - y0 > 0.3 and abs(stub.state[0]) < 0.05
     # GUID_TIMEOUT: 3 s without setpoints -> the vehicle stops
     assert vwait(link, lambda: any("timeout" in e for _, e in stub.events), 4.0)
-    assert vwait(link, lambda: abs(stub.state[4]) < 0.05, 3.0)
+    t_stop = next(t for t, e in stub.events if "timeout" in e)
+    assert t_stop == pytest.approx(3.0 + stub.last_setpoint_t, abs=0.015)
+    assert vwait(link, lambda: abs(stub.state[4]) < 0.05, 6.0)  # (2 m/s, tau ~1.1 s: ~4.5 s)
 
 
 def test_px4_offboard_needs_a_stream_and_is_left_when_it_stops(make):
@@ -154,8 +161,8 @@ def test_type_mask_and_frames_honoured(make):
     )
     msg.coordinate_frame = 12
     link.mav.send(msg)
-    # the stub's thread records it (bounded wait: under load 50 ms was not always enough)
-    assert wait_until(lambda: stub.setpoints[-1].frame == 12, 5.0)
+    # the stub reads it at the link's next wait (lockstep: delivered before time moves on)
+    assert link.wait_for(lambda: stub.setpoints[-1].frame == 12, 0.01)
     assert sum(s.obeyed for s in stub.setpoints) >= n_before
     assert not stub.setpoints[-1].obeyed and stub.setpoints[-1].frame == 12
 
@@ -167,7 +174,7 @@ def test_signed_stub_ignores_unsigned_client(make):
         signed.command(dl.message_interval_command(dl.MSG_ID_ATTITUDE, 5.0))
         == dl.MAV_RESULT_ACCEPTED
     )
-    unsigned = Link(f"udpout:127.0.0.1:{stub.local_port}")
+    unsigned = Link(f"udpout:127.0.0.1:{stub.local_port}", clock=signed.clock)
     try:
         rejected_before = stub.rx_rejected
         with pytest.raises(Exception, match="no COMMAND_ACK"):
@@ -175,3 +182,21 @@ def test_signed_stub_ignores_unsigned_client(make):
         assert not stub.armed and stub.rx_rejected > rejected_before
     finally:
         unsigned.close()
+
+
+@pytest.mark.live  # the stub's own thread, paced by the wall clock
+def test_the_thread_paced_stub_runs_at_its_speed_up():
+    """``speedup`` 8: the telemetry's boot clock runs ~8x the wall clock (the link's estimate);
+    bounds wide enough for a loaded machine (a stub that falls behind re-anchors, slower)."""
+    stub = start_stub("px4", "circle", speedup=8.0, ready_after_s=0.5)
+    link = Link(f"udpout:127.0.0.1:{stub.local_port}")
+    try:
+        link.wait_heartbeat(5.0)
+        assert link.wait_for(lambda: link.vclock.span_s() >= 1.0, 10.0)
+        t0 = time.monotonic()
+        link.wait_for(lambda: False, 0.5)
+        assert time.monotonic() - t0 >= 0.5  # a wall-clock wait
+        assert 3.0 < link.vclock.rate <= 8.5
+    finally:
+        link.close()
+        stub.stop()

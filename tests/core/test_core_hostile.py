@@ -307,7 +307,7 @@ def test_any_hostile_sequence_then_the_next_valid_measurement_is_solved(
 def test_a_scenario_starting_outside_the_bounds_is_a_clear_error(
     kind: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from sim.cli import main
+    from cli.main import main
 
     far = "initial.state=[20000.0, 0, 0, 0, 0, 0, 0, 0]"
     args = ["sim", "circle", "--duration", "0.3", "--controller", kind, "--key", far, "-q"]

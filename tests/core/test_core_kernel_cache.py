@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from cli.main import main
 from rti_nmpc import kernels
-from sim.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 needs_numba = pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba is not installed")
@@ -115,6 +115,8 @@ def _read_only_install(tmp_path: Path) -> Path:
     return pkg
 
 
+# slow: fresh interpreters compile the kernels into a new cache (seconds each)
+@pytest.mark.slow
 @needs_numba
 def test_a_read_only_install_caches_in_the_user_cache_dir(tmp_path: Path) -> None:
     pkg = _read_only_install(tmp_path)
@@ -127,6 +129,8 @@ def test_a_read_only_install_caches_in_the_user_cache_dir(tmp_path: Path) -> Non
     assert not second["cold"] and second["hits"] == 1 and second["misses"] == 0
 
 
+# slow: fresh interpreters compile the kernels into a new cache (seconds each)
+@pytest.mark.slow
 @needs_numba
 def test_with_no_writable_cache_dir_at_all_the_temp_dir_is_used(tmp_path: Path) -> None:
     _read_only_install(tmp_path)

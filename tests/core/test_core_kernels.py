@@ -8,7 +8,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from rti_nmpc import NmpcConfig, OsqpSettings, Reference, RtiController, Vehicle, kernels, lyapunov
+from rti_nmpc import (
+    NmpcConfig,
+    OsqpSettings,
+    Reference,
+    RtiController,
+    Vehicle,
+    kernels,
+    lyapunov,
+    rti_kernels,
+)
 from rti_nmpc.model import rk4_step
 from rti_nmpc.paths import Circle
 
@@ -24,7 +33,7 @@ vec4 = arrays(np.float64, (4,), elements=st.floats(-3, 3))
 def test_row_kernel_equals_row_scalar(x, er, ed, edd):
     a, b, v, h, vdl = lyapunov.row_scalar(x, er, ed, edd, S, F, 0.45, 1.0)
     a2, h2 = np.zeros(4), np.zeros(4)
-    b2, v2, vdl2 = kernels.row_kernel(x, er, ed, edd, S, F, 0.45, 1.0, a2, h2)
+    b2, v2, vdl2 = rti_kernels.row_kernel(x, er, ed, edd, S, F, 0.45, 1.0, a2, h2)
     np.testing.assert_allclose(a2, a, rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(h2, h, rtol=1e-13, atol=1e-13)
     assert (b2, v2, vdl2) == pytest.approx((b, v, vdl), rel=1e-13, abs=1e-13)
@@ -34,7 +43,7 @@ def test_row_kernel_equals_row_scalar(x, er, ed, edd):
 @given(vec4, arrays(np.float64, (4,), elements=st.floats(-2, 2)), st.floats(-3, 3))
 def test_project_kernel_equals_project_list(u, a, b):
     out = np.zeros(4)
-    kernels.project_kernel(u, a, b, 1.0, out)
+    rti_kernels.project_kernel(u, a, b, 1.0, out)
     np.testing.assert_allclose(out, lyapunov.project_list(list(u), list(a), b, 1.0), atol=1e-12)
 
 

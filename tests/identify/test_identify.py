@@ -22,15 +22,17 @@ import pytest
 from bridge import dialect as dl
 from bridge import frames
 from bridge import setpoint as sp
-from bridge._simapi import LogRecorder, Plant, PlantConfig
 from bridge.mavlink_io import mavutil_v2
+from cli.main import main as rti_main
 from identify import cli as identify_cli
+from identify import connect as identify_connect
 from identify.excite import plan_excitation
 from identify.fit import AXES, FitSettings, fit_axis
 from identify.logs import LogError, read_any, resample
 from rti_nmpc import Reference, RtiController, Vehicle, load_vehicle
 from rti_nmpc.paths import Circle
-from sim.cli import main as rti_main
+from sim.log import LogRecorder
+from sim.plant import Plant, PlantConfig
 
 # a vehicle whose axes all differ, so a frame or axis mix-up changes the identified numbers
 TRUE = Vehicle("truth", (1.25, 0.85, 1.1, 0.7), (0.8, 0.55, 0.4, 0.25))
@@ -346,7 +348,7 @@ def test_one_axis_log_is_refused_unless_axes_are_restricted(tlogs, tmp_path, cap
     cap = capsys.readouterr()
     err = cap.err.strip()
     assert err.count("\n") == 0 and "Traceback" not in cap.err
-    assert err.startswith("rti-nmpc identify: error: axis v refused (and 2 more")
+    assert err.startswith("rti-nmpc: error: axis v refused (and 2 more")
     assert "too little excitation" in err and "--axes u" in err
     assert not out.exists()
     assert (
@@ -517,7 +519,7 @@ def test_degenerate_logs_give_one_clear_line(tmp_path, capsys, kind, message):
     cap = capsys.readouterr()
     assert "Traceback" not in cap.err
     lines = cap.err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("rti-nmpc identify: error: ")
+    assert len(lines) == 1 and lines[0].startswith("rti-nmpc: error: ")
     assert message in lines[0]
 
 
@@ -657,26 +659,26 @@ def test_excitation_defaults_depend_on_the_autopilot():
     """No --box/--altitude: +/-3 m at 4 m on ArduPilot, +/-8 m at 9 m on PX4 (its position
     estimate wanders by metres over the test); the choice is made once the heartbeat is in."""
     speed = (1.0, 1.0, 1.0, 1.0)
-    first, by = identify_cli.plan_for_dialects(plan_args(), speed)
+    first, by = identify_connect.plan_for_dialects(plan_args(), speed)
     assert set(by) == {"ardupilot", "px4"} and first is by["ardupilot"]
     assert (by["ardupilot"].plan.box_m, by["ardupilot"].altitude_m) == (3.0, 4.0)
     assert (by["px4"].plan.box_m, by["px4"].altitude_m) == (8.0, 9.0)
     assert "px4 defaults" in by["px4"].why
     # --box alone: the altitude follows it (box + 1 m, at least the autopilot's default)
-    _, by = identify_cli.plan_for_dialects(plan_args(box=5.0), speed)
+    _, by = identify_connect.plan_for_dialects(plan_args(box=5.0), speed)
     assert by["ardupilot"].altitude_m == 6.0 and by["px4"].altitude_m == 9.0
     assert by["px4"].plan.box_m == 5.0 and "--box given" in by["px4"].why
     # --dialect: only that one; both given: one plan, no choice after connecting
-    _, by = identify_cli.plan_for_dialects(plan_args(dialect="px4"), speed)
+    _, by = identify_connect.plan_for_dialects(plan_args(dialect="px4"), speed)
     assert set(by) == {"px4"}
-    first, by = identify_cli.plan_for_dialects(plan_args(box=2.0, altitude=3.0), speed)
+    first, by = identify_connect.plan_for_dialects(plan_args(box=2.0, altitude=3.0), speed)
     assert by is None and (first.plan.box_m, first.altitude_m) == (2.0, 3.0)
     with pytest.raises(ValueError, match="below 0.5 m"):
-        identify_cli.plan_for_dialects(plan_args(box=4.0, altitude=4.0), speed)
+        identify_connect.plan_for_dialects(plan_args(box=4.0, altitude=4.0), speed)
     with pytest.raises(ValueError, match="the px4 default box"):
-        identify_cli.plan_for_dialects(plan_args(altitude=5.0), speed)
+        identify_connect.plan_for_dialects(plan_args(altitude=5.0), speed)
     with pytest.raises(ValueError, match="on ardupilot the default --box is 3 m"):
-        identify_cli.plan_for_dialects(plan_args(amplitude=(2.5,) * 4), speed)
+        identify_connect.plan_for_dialects(plan_args(amplitude=(2.5,) * 4), speed)
 
 
 def test_shipped_arducopter_sitl_file_has_the_identified_dead_time():

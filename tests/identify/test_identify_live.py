@@ -8,7 +8,10 @@
 * the excitation's safety: leaving the box, stale telemetry, someone else taking control.
 
 The stub's truth is its vehicle's gains times its gain error, and its time constants. The
-stub runs 10-20x faster than real time; every flight is bounded (watchdog, bounded waits).
+flights run in lockstep with the stub (``bridge.testing``: one virtual clock, faults by tick
+hooks; the command lines in-process through ``flights_on``), so CPU load cannot change them;
+the one test about a vehicle clock faster than real time runs the stub in its own thread at
+x10 (``@pytest.mark.live``). Every flight is bounded (watchdog, bounded waits).
 
 The identified delay is compared with the stub's response delay to within 0.03 s only: the
 stub's clock advances in 10 ms ticks and stands still between them, while the fit places a
@@ -21,20 +24,31 @@ from __future__ import annotations
 import io
 import itertools
 import json
-import threading
 import time
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from bridge._simapi import PlantConfig, load_scenario
 from bridge.flight import FlyOptions
-from bridge.testing import LOOPBACK, fast_thread_switching, fly_against_stub, start_stub, wait_until
+from bridge.lockstep import LockstepClock
+from bridge.testing import (
+    LOOPBACK,
+    control_s,
+    fast_thread_switching,
+    flights_on,
+    fly_against_stub,
+    make_stub,
+    once,
+    run_flight,
+    wait_until,
+)
+from cli.main import main as rti_main
 from identify.excite import ExcitationFlight, plan_excitation, stale_limit_s
 from identify.fit import AXES
 from rti_nmpc import RtiController, Vehicle, load_vehicle
-from sim.cli import main as rti_main
+from sim.plant import PlantConfig
+from sim.scenario import load_scenario
 
 NOISE = (0.01, 0.01, 0.01, 0.005, 0.02, 0.02, 0.02, 0.01)  # m, rad, m/s, rad/s
 
@@ -63,37 +77,30 @@ def check_fit(doc, plant, rel=0.05, delay=None):
             assert a["delay_s"] == pytest.approx(delay, abs=0.045), (a["axis"], a["delay_s"])
 
 
-def excite(dialect, plant, vehicle, plan, tlog, *, speedup, during=None, **fly):
-    """Fly the excitation (identify.excite) against a fresh stub; (result, stopped stub)."""
-    with fast_thread_switching():
-        stub = start_stub(dialect, None, speedup=speedup, plant=plant, ready_after_s=1.0)
-        try:
-            opts = FlyOptions(
-                connect=f"udpout:{LOOPBACK}:{stub.local_port}",
-                takeoff_alt_m=fly.pop("altitude", 5.0),
-                tlog_path=str(tlog),
-                heartbeat_timeout_s=5.0,
-                quiet=True,
-                **fly,
-            )
+def excite(
+    dialect, plant, vehicle, plan, tlog, *, each_tick=None, speedup=None, during=None, **fly
+):
+    """Fly the excitation (identify.excite) in lockstep with a fresh stub (faults by the tick
+    hook ``each_tick(stub, flight)``); with ``speedup``, against the stub in its own thread at
+    that speed-up on the wall clock instead (faults by the ``during`` thread); (result,
+    stopped stub)."""
+    stub = make_stub(dialect, None, plant=plant, ready_after_s=1.0, speedup=speedup or 10.0)
+    opts = FlyOptions(
+        connect=f"udpout:{LOOPBACK}:{stub.local_port}",
+        takeoff_alt_m=fly.pop("altitude", 5.0),
+        tlog_path=str(tlog),
+        heartbeat_timeout_s=5.0,
+        quiet=True,
+        **fly,
+    )
+    if speedup is not None:
+        with fast_thread_switching():
             flight = ExcitationFlight(opts, plan, vehicle, out=io.StringIO())
-            watchdog = threading.Timer(60.0, flight.request_stop)
-            watchdog.daemon = True
-            watchdog.start()
-            helper = None
-            if during is not None:
-                helper = threading.Thread(target=during, args=(stub, flight), daemon=True)
-                helper.start()
-            try:
-                result = flight.run()
-            finally:
-                watchdog.cancel()
-                flight.request_stop()
-                if helper is not None:
-                    helper.join(5.0)
-        finally:
-            stub.stop()
-    return result, stub
+            stub.start()
+            return run_flight(flight, stub, during=during, timeout_s=60.0), stub
+    with flights_on(LockstepClock(stub)):
+        flight = ExcitationFlight(opts, plan, vehicle, out=io.StringIO())
+    return run_flight(flight, stub, each_tick=each_tick, timeout_s=60.0), stub
 
 
 def test_identify_connect_recovers_the_stub(tmp_path, capsys):
@@ -106,8 +113,8 @@ def test_identify_connect_recovers_the_stub(tmp_path, capsys):
         seed=4,
     )
     out, js, tlog = tmp_path / "quad.toml", tmp_path / "fit.json", tmp_path / "flight.tlog"
-    with fast_thread_switching():
-        stub = start_stub("ardupilot", None, speedup=8.0, plant=plant, ready_after_s=1.0)
+    stub = make_stub("ardupilot", None, plant=plant, ready_after_s=1.0)
+    with flights_on(LockstepClock(stub)):
         try:
             t0 = time.monotonic()
             code = run_cli(
@@ -155,8 +162,8 @@ def test_identify_connect_writes_the_stubs_per_axis_dead_time(tmp_path, capsys):
     plant = PlantConfig(vehicle=truth, noise_std=NOISE, seed=5)  # delay_s None: the vehicle's
     assert plant.delays == truth.delays
     out, js = tmp_path / "fitted.toml", tmp_path / "fit.json"
-    with fast_thread_switching():
-        stub = start_stub("ardupilot", None, speedup=5.0, plant=plant, ready_after_s=1.0)
+    stub = make_stub("ardupilot", None, plant=plant, ready_after_s=1.0)
+    with flights_on(LockstepClock(stub)):
         try:
             code = run_cli(
                 "--connect", f"udpout:{LOOPBACK}:{stub.local_port}", "--vehicle", "arducopter-sitl",
@@ -189,20 +196,18 @@ def test_identify_connect_on_px4_defaults_climb_progress_and_no_temporary_tlog_n
     """PX4 without --box/--altitude: +/-8 m at 9 m (chosen from the heartbeat); the climb by
     velocity setpoints reports its progress, rate-limited; without --out or --tlog the .tlog is
     temporary, so the report does not name it (and it is gone afterwards)."""
-    from bridge import flight as runner
+    from bridge import procedures as runner
 
-    monkeypatch.setattr(runner, "CLIMB_REPORT_EVERY_S", 0.1)  # wall s (the stub runs at x5)
+    monkeypatch.setattr(runner, "CLIMB_REPORT_EVERY_S", 0.1)  # s of the flight's clock
     base = load_vehicle("arducopter-sitl")
     plant = PlantConfig(vehicle=base, noise_std=NOISE, seed=3)
-    with fast_thread_switching():
-        stub = start_stub("px4", None, speedup=5.0, plant=plant, ready_after_s=1.0)
+    stub = make_stub("px4", None, plant=plant, ready_after_s=1.0)
+    with flights_on(LockstepClock(stub)) as clock:
         try:
-            t0 = time.monotonic()
             code = run_cli(
                 "--connect", f"udpout:{LOOPBACK}:{stub.local_port}", "--vehicle", "arducopter-sitl",
                 "--axes", "r", "--step", "2", "--hold", "1", "--heartbeat-timeout", "5",
             )  # fmt: skip
-            wall = time.monotonic() - t0
         finally:
             stub.stop()
     cap = capsys.readouterr()
@@ -213,7 +218,7 @@ def test_identify_connect_on_px4_defaults_climb_progress_and_no_temporary_tlog_n
     assert len(alts) >= 3 and alts[-1] > alts[0] + 3.0  # it said how the climb went
     stamps = [float(ln.split("[fly")[1].split("s]")[0]) for ln in climb]
     assert all(b - a >= 0.1 - 1e-3 for a, b in itertools.pairwise(stamps))  # rate-limited
-    assert len(climb) <= wall / 0.1 + 1
+    assert len(climb) <= clock.t_s / 0.1 + 1  # (the flight's clock: lockstep, virtual s)
     took_off = [e for _, e in stub.events if "OFFBOARD" in e]
     assert took_off, stub.events
     assert "not kept" in cap.out and ".tlog" not in cap.out.replace("its .tlog not kept", "")
@@ -229,9 +234,7 @@ def test_identify_log_of_a_bridge_tlog_px4_body_frame_odometry(tmp_path, capsys)
     )
     plan, _ = plan_excitation(AXES, (0.6, 0.6, 0.4, 0.5), step_s=2.0, hold_s=1.5, box_m=4.0)
     tlog = tmp_path / "px4.tlog"
-    result, stub = excite(
-        "px4", plant, base, plan, tlog, speedup=10.0, frame="body", telemetry="odometry"
-    )
+    result, stub = excite("px4", plant, base, plan, tlog, frame="body", telemetry="odometry")
     assert result.exit_code == 0, result.message
     assert {s.frame for s in stub.setpoints} == {8}
     out, js = tmp_path / "v.toml", tmp_path / "v.json"
@@ -260,7 +263,6 @@ def test_identify_log_of_an_ordinary_flight(tmp_path, capsys):
         "ardupilot",
         sc,
         duration_s=12.0,
-        speedup=3.0,
         stub_overrides={"ready_after_s": 1.0},
         fly_overrides={"tlog_path": str(tlog)},
     )
@@ -281,8 +283,8 @@ def test_excitation_aborts_when_it_leaves_the_box(tmp_path, capsys):
     zero-velocity hold, LAND, exit 6, the .tlog kept."""
     plant = PlantConfig(vehicle=load_vehicle("arducopter-sitl"), gain_error=(3.0, 1, 1, 1))
     tlog = tmp_path / "abort.tlog"
-    with fast_thread_switching():
-        stub = start_stub("ardupilot", None, speedup=10.0, plant=plant, ready_after_s=1.0)
+    stub = make_stub("ardupilot", None, plant=plant, ready_after_s=1.0)
+    with flights_on(LockstepClock(stub)):
         try:
             code = run_cli(
                 "--connect", f"udpout:{LOOPBACK}:{stub.local_port}", "--vehicle", "arducopter-sitl",
@@ -316,16 +318,18 @@ def test_excitation_faults_are_handled_like_the_bridge(tmp_path, fault):
     plan, _ = plan_excitation(("u", "v"), (0.5,) * 4, step_s=2.0, hold_s=1.0, box_m=3.0)
 
     def inject(stub, flight):
-        if wait_until(lambda: len(flight.samples["t"]) >= 25 or flight.stop_requested, 20.0):
-            if flight.stop_requested:
-                return
-            if fault == "mode":
-                stub.set_mode_external("LOITER")
-            else:
-                stub.pause_telemetry(1.0)
+        if fault == "mode":
+            stub.set_mode_external("LOITER")
+        else:
+            stub.pause_telemetry(1.0)
 
     result, stub = excite(
-        "ardupilot", plant, base, plan, tmp_path / "f.tlog", speedup=8.0, during=inject
+        "ardupilot",
+        plant,
+        base,
+        plan,
+        tmp_path / "f.tlog",
+        each_tick=once(lambda stub, flight: control_s(flight) >= 2.5, inject),
     )
     if fault == "mode":
         assert result.exit_code == 3 and "left GUIDED during the excitation" in result.message
@@ -337,10 +341,9 @@ def test_excitation_faults_are_handled_like_the_bridge(tmp_path, fault):
         assert result.exit_code == 6 and "telemetry is" in result.message
         assert "mode GUIDED -> LAND" in [e for _, e in stub.events]
         t_pause = next(t for t, e in stub.events if "telemetry paused" in e)
-        # stale after 0.25 s of vehicle time, widened to 50 ms of wall time at x8 (0.4 s,
-        # identify.excite.stale_limit_s); up to ~40 ms of wall latency on a loaded machine is
-        # another 0.3 s at x8
-        limit = stale_limit_s(0.25, 8.0) + 0.35
+        # stale after 0.25 s of vehicle time (lockstep: the vehicle clock runs at x1, no wall
+        # latency; identify.excite.stale_limit_s), seen at the next 0.1 s sample
+        limit = stale_limit_s(0.25, 1.0) + 0.1
         moving = [
             s for s in stub.setpoints if s.t_s > t_pause + limit and abs(s.vx) + abs(s.vy) > 0
         ]
@@ -348,6 +351,7 @@ def test_excitation_faults_are_handled_like_the_bridge(tmp_path, fault):
     assert len(result.log) >= 20  # the samples flown before the fault are kept
 
 
+@pytest.mark.live  # about a vehicle clock faster than the wall clock: the thread-paced stub
 def test_excitation_stale_limit_allows_for_the_vehicle_clocks_speed_up(tmp_path):
     """At x10 the 0.25 s stale limit is 25 ms of wall time, less than one scheduling hiccup
     (issue 12 item 9: aborted on 0.28 s old telemetry at x10): a 0.3 s gap of vehicle time is

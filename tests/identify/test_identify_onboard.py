@@ -31,9 +31,9 @@ pytest.importorskip("pymavlink")
 
 from dataflash_trim import IDENTIFY_TYPES, trim
 
+from cli.main import main as rti_main
 from identify.dataflash import DataFlashRaw, read_dataflash, valid_intervals
 from identify.logs import LogError, read_any
-from sim.cli import main as rti_main
 
 try:
     import pyulog
@@ -53,9 +53,7 @@ def run_cli(*argv: object) -> int:
     return rti_main(["identify", *map(str, argv)])
 
 
-def one_error(
-    capsys: pytest.CaptureFixture[str], prefix: str = "rti-nmpc identify: error: "
-) -> str:
+def one_error(capsys: pytest.CaptureFixture[str], prefix: str = "rti-nmpc: error: ") -> str:
     cap = capsys.readouterr()
     assert "Traceback" not in cap.err and "Traceback" not in cap.out
     lines = cap.err.strip().splitlines()

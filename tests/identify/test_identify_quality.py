@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from bridge._simapi import LogRecorder
+from cli.main import main as rti_main
 from identify.fit import FitSettings, fit_axis, residual_shift
-from sim.cli import main as rti_main
+from sim.log import LogRecorder
 
 DT = 0.02
 RNG_SEED = 1

@@ -60,8 +60,8 @@ except ImportError:  # pragma: no cover - without pymavlink
 
 
 OUR_ERRORS: tuple[type[Exception], ...] = (RtiNmpcError, IdentifyError)
+from cli.main import main as cli_main  # noqa: E402
 from rti_nmpc.tomlfile import loads_toml  # noqa: E402
-from sim.cli import main as cli_main  # noqa: E402
 from sim.log import SimLog, read_log  # noqa: E402
 from sim.scenario import SCENARIO_DIR, builtin_scenarios, load_scenario  # noqa: E402
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from sim.cli import main
+from cli.main import main
 
 
 def metrics(tmp_path: Path, *argv: str) -> dict[str, Any]:

@@ -1,4 +1,5 @@
-"""The rti-nmpc command line: sim / compare / plot / external hooks; errors exit 2 in one line."""
+"""The simulator's subcommands (sim / compare / plot) through the front door; errors exit 2 in one
+line (the front door itself: tests/cli)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.cli import EXTERNAL, main
+from cli.main import main
 from sim.log import SimLog
 from sim.simulation import ProgressBar
 
@@ -76,6 +77,8 @@ def test_sim_json_to_stdout_is_only_json(capsys: pytest.CaptureFixture[str]) -> 
     assert data["controller"]["kind"] == "lbsc" and data["metrics"]["samples"] == 10
 
 
+# slow: the whole comparison set of the circle, with its figures
+@pytest.mark.slow
 def test_compare_writes_logs_metrics_and_figures(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -176,34 +179,6 @@ def test_bad_arguments_exit_2_in_one_line(
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("rti-nmpc: error: ")
-
-
-def test_missing_external_subcommand_is_one_clear_line(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> None:
-    monkeypatch.setitem(EXTERNAL, "fly", ("no_such_module_xyz.cli:add_fly_parser", "fly"))
-    assert main(["fly", "--help"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert err == [
-        "rti-nmpc: error: subcommand 'fly' is not available: cannot import no_such_module_xyz"
-    ]
-
-
-def test_external_subcommand_is_registered_lazily(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    mod = tmp_path / "fake_ext_mod.py"
-    mod.write_text(
-        "def add_parser(sub):\n"
-        "    p = sub.add_parser('profile')\n"
-        "    p.add_argument('--n', type=int, default=1)\n"
-        "    p.set_defaults(func=lambda a: print('ran', a.n) or 0)\n"
-    )
-    monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setitem(EXTERNAL, "profile", ("fake_ext_mod:add_parser", "profile"))
-    assert main(["profile", "--n", "3"]) == 0
-    assert capsys.readouterr().out.strip() == "ran 3"
-    assert main(["--help"]) == 0  # listed without importing
 
 
 def test_progress_bar_only_on_a_tty() -> None:

@@ -46,6 +46,8 @@ def test_the_breeze_estimate_converges_to_the_true_wind_and_is_logged(breeze, tm
     assert "dist_y_m_s" in (tmp_path / "b.csv").read_text().splitlines()[0]
 
 
+# slow: draws every figure of a run
+@pytest.mark.slow
 @pytest.mark.skipif(not plots.available(), reason="matplotlib not installed")
 def test_the_figures_show_the_estimate_against_the_wind(breeze, tmp_path):
     paths = plots.save_figures(list(breeze), tmp_path, prefix="b")
@@ -121,6 +123,8 @@ def _px4_like(seed: int, **nmpc: object) -> dict:
     return compute_metrics(run(replace(sc, nmpc=sc.nmpc.with_(**nmpc))))
 
 
+# slow: six 40 s wanders, each flown with three settings
+@pytest.mark.slow
 def test_the_px4_settings_follow_a_wandering_estimate():
     """px4-sih's settings in the autopilot profile (5 rad/s, a lead of 0.3 s along the
     estimate's rate) against the same estimate without the lead, and against the profile's own

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sim.cli import main
+from cli.main import main
 from sim.log import LogFormatError, SimLog, read_log
 from sim.scenario import MAX_SAMPLES, load_scenario
 

@@ -12,7 +12,7 @@ from rti_nmpc.paths import Circle
 
 
 def test_profile_cli_writes_documented_json(tmp_path):
-    from sim.cli import main
+    from cli.main import main
 
     out = tmp_path / "p.json"
     png = tmp_path / "p.png"
@@ -35,7 +35,7 @@ def test_profile_cli_writes_documented_json(tmp_path):
 
 
 def test_profile_cli_rejects_bad_horizons(capsys):
-    from sim.cli import main
+    from cli.main import main
 
     assert main(["profile", "--horizons", "7,x"]) == 2
     err = capsys.readouterr().err

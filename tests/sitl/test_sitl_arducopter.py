@@ -1,4 +1,4 @@
-"""The bridge (``python -m bridge fly``) against ArduCopter SITL (marker ``sitl``).
+"""The bridge (``python -m cli fly``) against ArduCopter SITL (marker ``sitl``).
 
 SITL runs at ``--speedup 10`` (the bridge paces itself on ``time_boot_ms``), in a temporary
 directory, on loopback, always stopped (tests/sitl_support.py). Checked here: exit codes,

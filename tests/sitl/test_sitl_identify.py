@@ -49,10 +49,10 @@ DELAY_TOL_S = 0.05
 
 
 def run_identify(args: list[str], timeout_s: float) -> tuple[int, str]:
-    """``python -m sim identify ARGS`` (= ``rti-nmpc identify``) in a subprocess, bounded
+    """``python -m cli identify ARGS`` (= ``rti-nmpc identify``) in a subprocess, bounded
     (``sitl_support.fly_cli``: on timeout SIGINT, the bridge's Ctrl-C path, then SIGKILL, and
     fail)."""
-    run = fly_cli(args, timeout_s=timeout_s, command="identify", package="sim")
+    run = fly_cli(args, timeout_s=timeout_s, command="identify")
     return run.returncode, run.output
 
 

@@ -43,7 +43,7 @@ PX4_TOL_U = (0.08, 0.15)
 
 
 def run(args: list[str], command: str = "identify", timeout_s: float = 150.0) -> tuple[int, str]:
-    r = fly_cli(args, timeout_s=timeout_s, command=command, package="sim")
+    r = fly_cli(args, timeout_s=timeout_s, command=command)
     return r.returncode, r.output
 
 

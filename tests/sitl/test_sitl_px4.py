@@ -1,4 +1,4 @@
-"""The bridge (``python -m bridge fly``) against PX4 SITL with its built-in quadrotor (SIH).
+"""The bridge (``python -m cli fly``) against PX4 SITL with its built-in quadrotor (SIH).
 
 PX4 SIH runs in real time only, so the flights are short (a few seconds of control each;
 about 30-40 s per test with the boot, the OFFBOARD climb and the landing). The bridge uses the

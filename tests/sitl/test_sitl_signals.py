@@ -1,6 +1,6 @@
 """SIGTERM mid-flight on ArduCopter SITL (marker ``sitl``): the vehicle ends landed and disarmed.
 
-``rti-nmpc fly`` (``python -m bridge fly``) flies the circle at ``--speedup 10``; once it is
+``rti-nmpc fly`` (``python -m cli fly``) flies the circle at ``--speedup 10``; once it is
 flying, the test sends the process SIGTERM (what a service manager, ``kill`` or a container
 stop sends). Checked: exit 143, the zero-velocity hold and LAND in the bridge's own .tlog, the
 logs on disk (.npz, .csv, JSON), and, read back from the autopilot over another link, the

@@ -25,7 +25,7 @@ from sweep_support import (
     write_sweep,
 )
 
-from sim.cli import main
+from cli.main import main
 from sweep.engine import ExecOptions, execute, result_columns
 from sweep.spec import load_sweep
 from sweep.store import ResultStore
@@ -47,6 +47,8 @@ def test_same_rows_through_a_dask_scheduler_and_two_workers(tmp_path, capsys):
     assert ex["workers"] == 2 and ex["rows_run"] == sw.n_rows and ex["rows_lost"] == 0
 
 
+# live: real Dask worker processes, one killed mid-sweep: paced by the wall clock
+@pytest.mark.live
 def test_a_worker_killed_mid_sweep_and_the_sweep_completes(tmp_path):
     # 3 x 2 grid x 2 runs x 2 controllers = 24 rows of 2 s, two per task
     text = TINY.replace("values = [0.8, 1.3]", "values = [0.8, 1.0, 1.3]")
@@ -116,6 +118,8 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path, capsys):
     assert "dask scheduler" in err
 
 
+# live: a real Dask scheduler shut down mid-sweep: paced by the wall clock
+@pytest.mark.live
 def test_a_lost_scheduler_keeps_the_rows_and_resume_completes_them(tmp_path, capsys):
     from sweep.engine import SweepError
 

@@ -20,7 +20,7 @@ pytest.importorskip("distributed", reason="the sweep runs on Dask: pip install '
 from distributed import Client, LocalCluster
 from sweep_support import TINY, assert_same_rows, rows_by_key, serial_rows, write_sweep
 
-from sim.cli import main
+from cli.main import main
 from sweep.engine import (
     ExecOptions,
     SweepInterrupted,
@@ -229,8 +229,8 @@ def test_without_dask_the_message_says_what_to_install(tiny, monkeypatch, capsys
 def test_sim_and_the_core_do_not_import_dask():
     code = (
         "import sys; import rti_nmpc, sim, sim.cli, sim.simulation, sim.overrides; "
-        "import sweep.spec, sweep.task, sweep.store, sweep.summary; "
-        "from sim.cli import main; main(['scenarios']); "
+        "import sweep.cli, sweep.spec, sweep.task, sweep.store, sweep.summary; "
+        "from cli.main import main; main(['scenarios']); main(['--help']); "
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')); "
         "print(bad); sys.exit(1 if bad else 0)"
     )
@@ -240,8 +240,10 @@ def test_sim_and_the_core_do_not_import_dask():
     assert r.returncode == 0, r.stdout + r.stderr
 
 
+# live: a real SIGINT to an `rti-nmpc sweep` process once rows are on disk
+@pytest.mark.live
 def test_ctrl_c_keeps_the_rows_done_and_says_how_to_resume(tmp_path):
-    """A real SIGINT to `rti-nmpc sweep` (python -m sim) as soon as the first rows are on disk:
+    """A real SIGINT to `rti-nmpc sweep` (python -m cli) as soon as the first rows are on disk:
     exit 130, the rows kept, the execution recorded, the --resume command printed (what
     --resume then does: test_interrupted_then_resume_adds_exactly_the_missing_rows)."""
     import os
@@ -254,7 +256,7 @@ def test_ctrl_c_keeps_the_rows_done_and_says_how_to_resume(tmp_path):
     p = write_sweep(tmp_path, text, "long.toml")
     sw = load_sweep(p)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "sim", "sweep", str(p), "--out", str(out), "--workers", "2"]
+    cmd = [sys.executable, "-m", "cli", "sweep", str(p), "--out", str(out), "--workers", "2"]
     proc = subprocess.Popen(
         [*cmd, "--no-plots", "-q"],
         cwd=tmp_path,

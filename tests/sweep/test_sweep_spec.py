@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cli.main import main
 from rti_nmpc.errors import RtiNmpcError
-from sim.cli import main
 from sim.metrics import compute_metrics
 from sim.overrides import (
     apply_keys,
