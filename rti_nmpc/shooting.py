@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rti_nmpc import kernels, layout, lyapunov, rti_kernels
-from rti_nmpc.config import NmpcConfig
+from rti_nmpc.config import NmpcConfig, OsqpSettings
 from rti_nmpc.deadtime import DeadTime, resolve_delays
 from rti_nmpc.disturbance import DisturbanceEstimator
 from rti_nmpc.layout import structural_patterns
@@ -182,7 +182,8 @@ class ShootingController:
         return vec[: (NX + NU) * self.n_stages].reshape(self.n_stages, NX + NU)
 
     # -- hooks ------------------------------------------------------------------------------
-    def _qp_settings(self):  # type: ignore[no-untyped-def]
+    def _qp_settings(self) -> OsqpSettings:
+        """OSQP's settings for this controller's QP (a subclass may adjust them)."""
         return self.config.osqp
 
     # -- guess management --------------------------------------------------------------------
