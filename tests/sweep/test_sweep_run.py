@@ -265,6 +265,9 @@ def test_ctrl_c_keeps_the_rows_done_and_says_how_to_resume(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        # as from a terminal: Ctrl-C not ignored (a test run started in the background by a
+        # non-interactive shell inherits SIGINT ignored, and Python then keeps ignoring it)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 90
