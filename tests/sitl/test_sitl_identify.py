@@ -112,6 +112,9 @@ def test_identify_connect_on_px4_sih_with_its_defaults(tmp_path, px4_tree):
                 "--connect", px.offboard, "--vehicle", "arducopter-sitl", "--axes", "u,r",
                 "--step", "2", "--hold", "1.5", "--on-exit", "loiter",
                 "--out", str(out), "--json", str(js),
+                # PX4 SIH's position estimate wanders (README): u's R^2 was 0.845 in one flight
+                # and 0.799 in another (CI), so accept what the assertions below accept
+                "--min-r2", "0.6",
             ],
             timeout_s=120.0,
         )  # fmt: skip

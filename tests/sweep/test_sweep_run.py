@@ -253,7 +253,7 @@ def test_ctrl_c_keeps_the_rows_done_and_says_how_to_resume(tmp_path):
     text = TINY.replace('"scenario.duration_s" = 2.0', '"scenario.duration_s" = 10.0').replace(
         "runs = 2", "runs = 64"
     )  # 512 rows of 100 samples: the store writes its first part after 200 rows or 2 s,
-    # well before the end on any machine (64 rows once ended before the first part, in CI)
+    # well before the end even on a fast machine
     p = write_sweep(tmp_path, text, "long.toml")
     sw = load_sweep(p)
     out = tmp_path / "out"
