@@ -18,8 +18,10 @@ as the whole step. Failures are reported as :class:`~rti_nmpc.result.Status` /
 
 from __future__ import annotations
 
+import time
 from typing import Protocol, runtime_checkable
 
+from rti_nmpc.measurement import require_initial_state
 from rti_nmpc.result import Array, StepResult
 
 
@@ -51,3 +53,35 @@ class Controller(Protocol):
     def reset(self) -> None:
         """Forget the warm start, the dead-time buffer and the disturbance estimate."""
         ...
+
+
+class _WholeStepper(Protocol):
+    """What :class:`WholeStep` needs of the class it is mixed into."""
+
+    _x_bounds: Array
+
+    def step(self, x: Array, t: float) -> StepResult: ...
+
+    def reset(self) -> None: ...
+
+
+class WholeStep:
+    """The phases of a controller with nothing to prepare ahead of the measurement (SQP to
+    convergence, LBSC): ``initialize`` checks the first measurement against ``_x_bounds``
+    (:class:`~rti_nmpc.errors.MeasurementError` if it is rejected) and forgets the history
+    (``reset``), returning its wall time s; ``prepare`` is a no-op; ``feedback`` is ``step``.
+    A mixin: put it after the controller's own base classes."""
+
+    def initialize(self: _WholeStepper, x: Array, t: float) -> float:
+        """Check the first measurement ``x`` (8,) at ``t`` s and reset; returns the wall time s."""
+        t0 = time.perf_counter()
+        require_initial_state(x, t, self._x_bounds)
+        self.reset()
+        return time.perf_counter() - t0
+
+    def prepare(self, t: float) -> None:
+        """Nothing to prepare: the whole step runs in :meth:`feedback`."""
+
+    def feedback(self: _WholeStepper, x: Array, t: float) -> StepResult:
+        """The whole step (``step``): there is no preparation phase."""
+        return self.step(x, t)

@@ -14,9 +14,10 @@ from numpy.typing import NDArray
 
 from . import lyapunov
 from .config import NmpcConfig
+from .controller import WholeStep
 from .deadtime import DeadTime, resolve_delays
 from .disturbance import DisturbanceEstimator
-from .measurement import as_state, require_initial_state, time_ok, within_bounds
+from .measurement import as_state, time_ok, within_bounds
 from .reference import Reference, ReferenceSamples
 from .result import Fallback, StabilityInfo, Status, StepResult, Timing
 from .vehicle import Vehicle
@@ -24,7 +25,7 @@ from .vehicle import Vehicle
 Array = NDArray[np.float64]
 
 
-class LbscController:
+class LbscController(WholeStep):
     """Saturated LBSC ``u = clip(h(x), -u_max, u_max)`` with the same ``step`` contract.
 
     Uses ``config.alpha1``, ``config.alpha2`` and ``config.u_max`` of an :class:`NmpcConfig`.
@@ -80,22 +81,6 @@ class LbscController:
             self.dead_time.record(ua, float(t))
         if holding:
             self.disturbance.reset()
-
-    def initialize(self, x: Array, t: float) -> float:
-        """Check the first measurement ``x`` (8,) at ``t`` s (:class:`~rti_nmpc.errors.
-        MeasurementError` if it is rejected) and forget the history (:meth:`reset`); returns
-        the wall time s. LBSC has nothing else to set up."""
-        t0 = time.perf_counter()
-        require_initial_state(x, t, self._x_bounds)
-        self.reset()
-        return time.perf_counter() - t0
-
-    def prepare(self, t: float) -> None:
-        """Nothing to prepare: the law is evaluated in :meth:`feedback`."""
-
-    def feedback(self, x: Array, t: float) -> StepResult:
-        """The whole step (:meth:`step`): LBSC has no preparation phase."""
-        return self.step(x, t)
 
     def step(self, x: Array, t: float) -> StepResult:
         """Saturated h(x) at the measured state ``x`` (8,) and time ``t`` (s).

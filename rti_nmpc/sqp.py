@@ -16,7 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import NmpcConfig, OsqpSettings
-from .measurement import as_state, require_initial_state
+from .controller import WholeStep
+from .measurement import as_state
 from .model import rk4
 from .outcome import SolveOutcome, retry_cold
 from .reference import Reference, ReferenceSamples
@@ -37,7 +38,7 @@ TIGHT_OSQP = OsqpSettings(
 )
 
 
-class SqpController(ShootingController):
+class SqpController(ShootingController, WholeStep):
     """SQP iterated to convergence; ``step(x, t) -> StepResult``.
 
     Args:
@@ -79,22 +80,6 @@ class SqpController(ShootingController):
             - self._dist_step()
         )
         return j + nu * (float(np.abs(defects).sum()) + float(np.abs(self.X[0] - x).sum()))
-
-    def initialize(self, x: Array, t: float) -> float:
-        """Check the first measurement ``x`` (8,) at ``t`` s and forget any earlier guess
-        (:class:`~rti_nmpc.errors.MeasurementError` if it is rejected); returns the wall time
-        s. Nothing is set up ahead: every step solves to convergence from the shifted guess."""
-        t0 = time.perf_counter()
-        require_initial_state(x, t, self._x_bounds)
-        self.reset()
-        return time.perf_counter() - t0
-
-    def prepare(self, t: float) -> None:
-        """Nothing to prepare ahead of the measurement (the whole SQP runs in :meth:`feedback`)."""
-
-    def feedback(self, x: Array, t: float) -> StepResult:
-        """The whole step (:meth:`step`): SQP has no preparation phase."""
-        return self.step(x, t)
 
     def step(self, x: Array, t: float) -> StepResult:
         """Solve P(x(t)) to convergence at the measured state ``x`` (8,) and time ``t`` (s).
