@@ -83,27 +83,6 @@ def start_stub(
     return make_stub(dialect, scenario, speedup=speedup, url=url, **overrides).start()
 
 
-def without_wall_budgets(flight: Flight) -> Flight:
-    """Switch off the controller's wall-clock budget (OSQP's ``time_limit_s``) of ``flight``.
-
-    On a lockstep clock computing takes no (virtual) time, so a budget in wall seconds only
-    makes the outcome depend on the CPU load (a solve cut short on a busy machine). Applied by
-    :func:`run_flight` and :func:`flights_on` to flights on a
-    :class:`~bridge.lockstep.LockstepClock` (a flight built on such a clock already reads
-    :attr:`bridge.clock.Clock.realtime`; this covers one moved onto it afterwards)."""
-    sc = flight.sc
-    osqp = replace(sc.nmpc.osqp, time_limit_s=0.0)
-    flight.sc = replace(sc, nmpc=replace(sc.nmpc, osqp=osqp))
-    return flight
-
-
-def use_clock(flight: Flight, clock: Clock) -> Flight:
-    """Put ``flight`` (built with the wall clock, e.g. by a subclass that does not pass a
-    clock on) on ``clock`` before it runs; returns it."""
-    flight.clock = clock
-    return flight
-
-
 @contextlib.contextmanager
 def flights_on(clock: Clock) -> Iterator[Clock]:
     """Every :class:`~bridge.flight.Flight` (or subclass) built inside the block that is not
@@ -134,7 +113,7 @@ def run_flight(
     """
     clock = flight.clock
     if isinstance(clock, LockstepClock):
-        without_wall_budgets(flight)
+        # (the flight builds its controller without a wall-clock budget: clock.realtime)
         if each_tick is not None:
             clock.each_tick(lambda: each_tick(stub, flight))
     elif each_tick is not None:
