@@ -411,13 +411,14 @@ class NmpcConfig:
         if self.kernels not in ("auto", "numba", "numpy"):
             raise ConfigError("kernels", self.kernels, "use 'auto', 'numba' or 'numpy'")
         if self.kernels == "numba":
-            from .kernels import HAVE_NUMBA
+            from .kernels import HAVE_NUMBA, NUMBA_PROBLEM
 
             if not HAVE_NUMBA:
                 raise ConfigError(
                     "kernels",
                     self.kernels,
-                    "numba is not installed: pip install 'rti-nmpc[fast]' or use 'auto'",
+                    f"numba could not be loaded ({NUMBA_PROBLEM}): pip install numba, or use "
+                    "'auto' (the numpy path)",
                 )
         if not isinstance(self.osqp, OsqpSettings):
             raise ConfigError("osqp", self.osqp, "give an OsqpSettings")

@@ -3,11 +3,14 @@
 the numpy path stays the reference.
 
 At N = 7 the controller's arrays are tiny and the cost of a step is dominated by the
-per-call overhead of numpy operations (about 1-3 us each on our machines). When numba is
-installed (extra ``fast``), the preparation's linearization, the stability row and the
-projection run as compiled loops; otherwise the vectorized numpy / plain-float versions in
-:mod:`rti_nmpc.model` and :mod:`rti_nmpc.lyapunov` are used. Both compute the same numbers
-(tests compare them); ``NmpcConfig.kernels`` selects (``"auto"``: numba if importable).
+per-call overhead of numpy operations (about 1-3 us each on our machines). numba is a
+regular dependency: the preparation's linearization, the stability row and the
+projection run as compiled loops, and the RTI phases call OSQP's C API from compiled code
+(:mod:`rti_nmpc.osqp_capi`). Where numba cannot be loaded, the vectorized numpy / plain-float
+versions in :mod:`rti_nmpc.model` and :mod:`rti_nmpc.lyapunov` (the reference) are used and
+:func:`announce_fallback` says so once (WARNING); likewise when the C API cannot be used.
+Both compute the same numbers (tests compare them); ``NmpcConfig.kernels`` selects
+(``"auto"``: numba if importable).
 
 The shooting controllers' kernels (linearization, stability row, projection, the RTI
 controller's fused phases) are all in :mod:`rti_nmpc.rti_kernels`: numba's cache checks only a
@@ -33,13 +36,16 @@ import os
 import tempfile
 from typing import Any
 
+#: why numba could not be loaded (None: it was); the numpy reference path is used then
+NUMBA_PROBLEM: str | None = None
 try:  # pragma: no cover - exercised when numba is installed
     import numba
 
     HAVE_NUMBA = True
-except ImportError:  # pragma: no cover
+except Exception as exc:  # pragma: no cover - not installed, or a broken llvmlite/numpy pair
     numba = None  # type: ignore[assignment]
     HAVE_NUMBA = False
+    NUMBA_PROBLEM = f"{type(exc).__name__}: {exc}"
 
 
 log = logging.getLogger(__name__)
@@ -107,6 +113,25 @@ def cache_is_cold() -> bool:
         except Exception:  # numba internals: any failure means "do not know"
             return True
     return False
+
+
+#: what :func:`announce_fallback` logs (WARNING, once per process) for each slower path
+FALLBACK_MESSAGES = {
+    "numba": "numba could not be loaded ({why}): the controller runs its numpy reference path "
+    "(about 2-3x slower per step); reinstall numba (pip install --force-reinstall numba)",
+    "capi": "OSQP's C API cannot be called from the compiled kernels here ({why}): they call "
+    "OSQP through its Python interface (a few microseconds slower per step)",
+}
+_FALLBACKS_SAID: set[str] = set()
+
+
+def announce_fallback(which: str, why: str) -> None:
+    """Log (WARNING, ``rti_nmpc.kernels``) once per process that a slower path is taken:
+    ``which`` is ``"numba"`` (no compiled kernels) or ``"capi"`` (no OSQP C calls from them)."""
+    if which in _FALLBACKS_SAID:
+        return
+    _FALLBACKS_SAID.add(which)
+    log.warning(FALLBACK_MESSAGES[which].format(why=why))
 
 
 def announce_compile() -> None:

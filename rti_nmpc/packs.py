@@ -122,6 +122,19 @@ class QpWorkspace(NamedTuple):
     scaling: QpScaling
 
 
+class SolverHandle(NamedTuple):
+    """What the phase kernels need to drive one OSQP solver through its C API
+    (:class:`~rti_nmpc.osqp_capi.CSolver`): its address and numpy views of OSQP's memory."""
+
+    address: int  # the OSQPSolver* (an integer address)
+    info_i: NDArray[np.int32]  # (2,) info->status_val, info->iter (a strided view)
+    info_f: Array  # (1,) info->prim_res
+    x: Array  # (nz,) solution->x (the scaled problem's primal solution)
+    y: Array  # (m,) solution->y (its dual solution)
+    rho: Array  # (1,) settings->rho (the current step size)
+    rho0: float  # the configured rho (a cold start puts it back)
+
+
 #: every pack, in the order :func:`packs_digest` reads them
 PACKS: tuple[Any, ...] = (
     Linearization,
@@ -132,6 +145,7 @@ PACKS: tuple[Any, ...] = (
     QpBounds,
     QpScaling,
     QpWorkspace,
+    SolverHandle,
 )
 
 

@@ -25,7 +25,7 @@ import osqp
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from . import rti_kernels
+from . import osqp_capi, rti_kernels
 from .config import OsqpSettings
 from .model import NU, NX
 from .packs import QpBounds, QpScaling, QpWorkspace
@@ -100,8 +100,12 @@ class ShootingQp:
         self.q = np.zeros(self.nz)
         self.lo = np.zeros(self.m)
         self.hi = np.zeros(self.m)
-        self._solver: osqp.OSQP | None = None
+        self._solver: Any = None  # osqp.OSQP, or the C API's CSolver (then also _raw)
         self._raw: Any = None  # the osqp extension solver object (fast path) or None
+        #: use OSQP's C API (rti_nmpc.osqp_capi) where it works: set by the controller (with
+        #: the compiled kernels); ``capi`` is then the kernels' handle of the solver
+        self.use_capi = False
+        self.capi: osqp_capi.SolverHandle | None = None
         self.setup_count = 0
         self._vectors_synced = False
         self.use_kernels = False  # set by the controller (numba available and selected)
@@ -266,22 +270,33 @@ class ShootingQp:
     def _setup(self) -> None:
         self._equilibrate()
         self._scaled_vectors()
-        solver = osqp.OSQP()
         kwargs = self.settings.as_osqp_kwargs()
         kwargs["scaling"] = 0  # see _equilibrate
-        solver.setup(self._ps, self._qs, self._as, self._los, self._his, **kwargs)
-        self._solver = solver
-        raw = getattr(solver, "_solver", None)
-        # fast path: the extension object (skips per-call Python bookkeeping of osqp.OSQP)
-        needed = ("update_data_vec", "update_data_mat", "solve", "warm_start", "info", "solution")
-        self._raw = raw if raw is not None and all(hasattr(raw, a) for a in needed) else None
+        if self.use_capi and osqp_capi.available():
+            # OSQP's C API, driven from the compiled phase kernels (rti_nmpc.osqp_capi)
+            csolver = osqp_capi.CSolver(self._ps, self._qs, self._as, self._los, self._his, kwargs)
+            self._solver = csolver
+            self._raw = csolver
+            self.capi = csolver.handle
+        else:
+            solver = osqp.OSQP()
+            solver.setup(self._ps, self._qs, self._as, self._los, self._his, **kwargs)
+            self._solver = solver
+            raw = getattr(solver, "_solver", None)
+            # fast path: the extension object (skips per-call Python bookkeeping of osqp.OSQP)
+            needed = (
+                "update_data_vec", "update_data_mat", "solve", "warm_start", "info", "solution"
+            )  # fmt: skip
+            self._raw = raw if raw is not None and all(hasattr(raw, a) for a in needed) else None
         self.setup_count += 1
         self._p_dirty = self._a_dirty = False
 
     def warm_start(self, z: Array, y: Array | None) -> None:
-        """Warm-start OSQP with primal ``z`` and dual ``y`` (zeros if None), unscaled."""
+        """Warm-start OSQP with primal ``z`` and dual ``y`` (zeros if None), unscaled, and
+        put its rho back at ``settings.rho`` (see :meth:`push_fused`)."""
         if self._solver is None:
             return
+        self._reset_rho()
         zs = z / self._s_z
         ys = np.zeros(self.m) if y is None else y / self._s_y
         if self._raw is not None:
@@ -296,7 +311,6 @@ class ShootingQp:
         if self._solver is None:
             return
         self.warm_start(np.where(np.isfinite(z), z, 0.0), None)
-        self._reset_rho()
 
     def _reset_rho(self) -> None:
         """Put OSQP's rho back at ``settings.rho`` if adaptive rho changed it."""
@@ -351,15 +365,17 @@ class ShootingQp:
     def push_fused(self, warm: bool) -> None:
         """Send the values the fused preparation kernel wrote (scaled ``A`` data, ``q``,
         ``l``, ``u``) to OSQP, and its scaled warm start (the shifted guess and duals, or, if
-        not ``warm``, zero duals and rho reset: a cold start)."""
+        not ``warm``, zero duals: a cold start); rho back at ``settings.rho`` either way."""
         raw = self._raw
         raw.update_data_mat(P_x=None, P_i=None, A_x=self._as.data, A_i=None)
         raw.update_data_vec(q=self._qs, l=self._los, u=self._his)
         # cold (no duals): the kernel wrote zero duals; without this OSQP would start from
         # its last iterate, which after a failed solve may be far off
         raw.warm_start(self._z_ws, self._y_ws)
-        if not warm:
-            self._reset_rho()
+        # rho back at settings.rho, warm or cold: OSQP adapts rho inside a hard solve (the
+        # saturated start-up) and would keep that value for every later QP (at N = 20 a rho
+        # of ~7 left by the start-up triples the iterations of every following step)
+        self._reset_rho()
         self._p_dirty = self._a_dirty = False
         self._vectors_synced = True
 

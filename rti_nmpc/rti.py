@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import rti_kernels
+from . import kernels, osqp_capi, rti_kernels
 from .config import NmpcConfig
 from .kernels import as_kernel_arg
 from .measurement import as_state, require_initial_state, time_ok
@@ -55,6 +55,10 @@ class RtiController(ShootingController):
         self._k0 = 0
         self._yaw_branch = 0
         cfg = self.config
+        # the fused phases call OSQP's C API from compiled code where it works (osqp_capi)
+        self.qp.use_capi = self._fused_ok and rti_kernels.CAPI
+        if self._fused_ok and not rti_kernels.CAPI:
+            kernels.announce_fallback("capi", str(osqp_capi.layout_problem() or "no llvmlite"))
         #: what the fused kernels read (rti_nmpc.rti_kernels): constants and the guess buffers
         self._params = ProblemParams(
             self._qx2,
@@ -87,6 +91,9 @@ class RtiController(ShootingController):
         self._ws_arg: tuple[Any, ...] | None = None  # (set at the first fused preparation)
         self._bounds_arg: tuple[Any, ...] = ()
         self._scaling_arg: tuple[Any, ...] = ()
+        #: the QP's OSQP C-API handle as the phase kernels take it (None: not through it)
+        self._capi_arg: tuple[Any, ...] | None = None
+        self._z_buf = np.zeros(0)  # the solution of the C-API feedback phase (y: _y_store)
 
     def initialize(self, x: Array, t: float) -> float:
         """Build the first guess from the state ``x`` at time ``t`` (rollout of the saturated
@@ -169,6 +176,9 @@ class RtiController(ShootingController):
             self._ws_arg = as_kernel_arg(ws)
             self._bounds_arg = as_kernel_arg(ws.bounds)
             self._scaling_arg = as_kernel_arg(ws.scaling)
+            capi = self.qp.capi
+            self._capi_arg = None if capi is None else as_kernel_arg(capi)
+            self._z_buf = np.zeros(self.qp.nz)
         return self._ws_arg
 
     def _prepare_fused(self, t: float, shift: bool) -> None:
@@ -178,30 +188,62 @@ class RtiController(ShootingController):
         k0 = self._cache_index(t)
         has_y = self.y is not None
         y = self.y if self.y is not None else self._y_zero
-        m, scale, l1 = rti_kernels.prepare_kernel(
-            self._lin_arg,
-            self._params_arg,
-            self._workspace_args(),
-            self._kernel_reference(),
-            self._guess_arg,
-            self._row_arg,
-            y,
-            k0,
-            shift,
-            has_y,
-        )
+        ws = self._workspace_args()
+        if self._capi_arg is not None:  # one compiled call, OSQP's C API included
+            m, scale, l1, rc = rti_kernels.prepare_phase(
+                self._lin_arg, self._params_arg, ws, self._kernel_reference(), self._guess_arg,
+                self._row_arg, y, k0, shift, has_y, self._capi_arg,
+            )  # fmt: skip
+        else:
+            m, scale, l1 = rti_kernels.prepare_kernel(
+                self._lin_arg, self._params_arg, ws, self._kernel_reference(), self._guess_arg,
+                self._row_arg, y, k0, shift, has_y,
+            )  # fmt: skip
+            rc = 1
         self._k0, self._yaw_branch = k0, m
         self._a_hat_scale, self._a_hat_l1 = scale, l1
         self._a_hat_l = self._a_hat.tolist()
         self._u0_hat_l = self._u0_hat.tolist()
         self._ref = None
         self._tail_pending = False
-        qp.push_fused(has_y)
+        if rc:  # (not through the C API, or a C call failed: the checked Python calls)
+            qp.push_fused(has_y)
         self._fused_t = t
+
+    def _feedback_capi(self, xa: Array, t: float, prep_s: float, t_start: float) -> StepResult:
+        """:meth:`feedback` after a fused preparation, in one compiled call that also solves
+        through OSQP's C API (:func:`rti_nmpc.rti_kernels.feedback_phase`); slow paths
+        (fallbacks) go through the generic code."""
+        out = rti_kernels.feedback_phase(
+            self._params_arg, self._bounds_arg, self._kref_arg, self._row_arg, xa,
+            float(self.X[0, 3]), self._k0, self._yaw_branch, self._a_hat_scale,
+            self._a_hat_l1, self._capi_arg, self._scaling_arg, self._guess_arg, self._z_buf,
+            self._y_store, float(self.config.inexact_prim_res),
+        )  # fmt: skip
+        self._fused_t = None
+        row: FeedbackRow = out[:7]
+        if row[5]:  # the policy says: fall back
+            fb = self._fused_outcome(
+                Status.NOT_SOLVED, Fallback.STABILITY_ROW_INFEASIBLE, None, row
+            )
+            return self._fused_fallback(fb, t, prep_s, t_start, 0)
+        status_val, iters, prim, usable, finite, projected, au = out[7:]
+        status = status_from_osqp(status_val)
+        if usable and finite:
+            return self._solved_result(status, iters, row, projected, au, t, prep_s, t_start)
+        # (the solution was not stored: the guess and the duals are the preparation's)
+        sol = QpSolution(status_val, iters, self._z_buf.copy(), self._y_store.copy(), prim)
+        fallback = Fallback.NON_FINITE_SOLUTION if usable else Fallback.SOLVER_FAILED
+        fb = self._fused_outcome(
+            status if not usable else Status.NUMERICAL_ERROR, fallback, sol, row
+        )
+        return self._fused_fallback(fb, t, prep_s, t_start, iters)
 
     def _feedback_fused(self, xa: Array, t: float, prep_s: float, t_start: float) -> StepResult:
         """:meth:`feedback` after a fused preparation: one kernel before and one after the
         OSQP solve; slow paths (fallbacks) go through the generic code."""
+        if self._capi_arg is not None:
+            return self._feedback_capi(xa, t, prep_s, t_start)
         row: FeedbackRow = rti_kernels.feedback_kernel(
             self._params_arg,
             self._bounds_arg,
@@ -242,7 +284,7 @@ class RtiController(ShootingController):
     ) -> StepResult | None:
         """The step's result from a usable fused solve (None when it is not finite)."""
         cfg = self.config
-        b, v, vdl, feasible, softened, _, a_l1 = row
+        b, _, _, feasible, _, _, _ = row
         project = cfg.stability_constraint and feasible
         finite, projected, au = rti_kernels.post_kernel(
             self._scaling_arg,
@@ -256,6 +298,22 @@ class RtiController(ShootingController):
         )
         if not finite:
             return None
+        return self._solved_result(status, sol.iterations, row, projected, au, t, prep_s, t_start)
+
+    def _solved_result(
+        self,
+        status: Status,
+        iterations: int,
+        row: FeedbackRow,
+        projected: bool,
+        au: float,
+        t: float,
+        prep_s: float,
+        t_start: float,
+    ) -> StepResult:
+        """The step's result once a fused feedback stored a usable, finite solution."""
+        cfg = self.config
+        b, v, vdl, feasible, softened, _, a_l1 = row
         self.y = self._y_store
         self._t_solution = t
         active = cfg.stability_constraint and au - b >= -1e-4 * (a_l1 + abs(b))
@@ -269,7 +327,7 @@ class RtiController(ShootingController):
             fallback=Fallback.NONE,
             x_pred=self.X.copy(),
             u_pred=self.U.copy(),
-            qp_iterations=sol.iterations,
+            qp_iterations=iterations,
             sqp_iterations=1,
             timing=Timing(prep_s, fb_s, prep_s + fb_s),
             stability=stab,

@@ -55,6 +55,8 @@ class ShootingController:
         self._jit = cfg.kernels == "numba" or (cfg.kernels == "auto" and kernels.HAVE_NUMBA)
         if self._jit:
             kernels.warm_up()  # compile/load the kernels now, not in the first control step
+        elif cfg.kernels == "auto":
+            kernels.announce_fallback("numba", str(kernels.NUMBA_PROBLEM))
         self._nxt = np.zeros((n_, NX))
         self._a_buf = np.zeros(NU)
         self._h_buf = np.zeros(NU)

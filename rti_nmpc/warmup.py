@@ -4,8 +4,9 @@
 kernels then see exactly the argument types the controllers give them (no call with
 dimensions typed in by hand that could drift from the real ones): an RTI controller of
 horizon 2 is stepped through its generic first feedback (``set_x0_kernel``,
-``linearize_into``, ``row_kernel``), the fused phases (``prepare_kernel``,
-``feedback_kernel``, ``post_kernel``) and a projection of a command onto the stability row
+``linearize_into``, ``row_kernel``), the fused phases (``prepare_phase`` and
+``feedback_phase`` with OSQP's C API; ``prepare_kernel``, ``feedback_kernel``, ``post_kernel``
+without it) and a projection of a command onto the stability row
 (``project_kernel``).
 """
 
@@ -27,12 +28,20 @@ _STEPS = 3
 
 
 def step_tiny_controllers() -> None:
-    """Build an RTI controller of horizon 2 and step it through the loop's compiled paths."""
+    """Build RTI controllers of horizon 2 and step them through the loop's compiled paths:
+    with OSQP's C API called from the phase kernels where that works, and through the osqp
+    Python interface (the path taken where it does not)."""
+    _step_tiny(capi=True)
+    _step_tiny(capi=False)
+
+
+def _step_tiny(capi: bool) -> None:
     ctrl = RtiController(
         Vehicle.m100(),
         Reference(Circle.paper(), math.pi / 20),
         NmpcConfig(horizon=_HORIZON, kernels="numba"),
     )
+    ctrl.qp.use_capi = ctrl.qp.use_capi and capi  # (before OSQP's set-up, in initialize)
     dt = ctrl.config.dt_s
     x = np.zeros(8)
     ctrl.initialize(x, 0.0)

@@ -72,7 +72,11 @@ def test_lemniscate_noise_raises_input_changes_by_at_most_20_percent():
     on = compute_metrics(run(_with(sc, disturbance="velocity")))
     off = compute_metrics(run(sc))
     assert on["mean_abs_du"] <= 1.2 * off["mean_abs_du"]
-    assert on["mean_abs_du"] > off["mean_abs_du"]  # the noise does reach the commands
+    # the noise does reach the commands through the estimate: without it they change less
+    quiet = replace(sc, plant=replace(sc.plant, noise_std=0.0))
+    assert compute_metrics(run(_with(quiet, disturbance="velocity")))["mean_abs_du"] < (
+        0.8 * on["mean_abs_du"]
+    )
 
 
 @pytest.mark.parametrize("gain", [0.7, 1.3])
