@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import MeasurementError
-from .kernels import jit_kernel
+from .rti_kernels import far_from, within_bounds  # noqa: F401 (re-exported; compiled with the phases)
 
 Array = NDArray[np.float64]
 
@@ -53,29 +53,6 @@ Array = NDArray[np.float64]
 MAX_ABS_TIME_S = 1e10
 
 STATE_NAMES = ("x", "y", "z", "psi", "u", "v", "w", "r")
-
-
-@jit_kernel
-def within_bounds(x, bounds):
-    """True when every ``|x[i]| <= bounds[i]`` (False for a NaN)."""
-    for i in range(x.shape[0]):
-        v = x[i]
-        if not (-bounds[i] <= v <= bounds[i]):
-            return False
-    return True
-
-
-@jit_kernel
-def far_from(x, guess, tol):
-    """True when the state ``x`` (8,) differs from ``guess`` (8,) by more than ``tol`` (8,) in
-    any component (the yaw difference wrapped to (-pi, pi]; False for equal states)."""
-    for i in range(8):
-        d = x[i] - guess[i]
-        if i == 3:
-            d = (d + math.pi) % (2.0 * math.pi) - math.pi
-        if not abs(d) <= tol[i]:
-            return True
-    return False
 
 
 #: how far a measurement may be from the guess's stage 0 (the state the previous solution

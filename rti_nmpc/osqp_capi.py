@@ -31,6 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from .errors import RtiNmpcError
 from .packs import SolverHandle
 
 try:
@@ -173,8 +174,9 @@ _SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
 }
 
 
-class CApiError(RuntimeError):
-    """An OSQP C call returned an error code (set-up with bad data, a failed update)."""
+class CApiError(RtiNmpcError, RuntimeError):
+    """An OSQP C call returned an error code (set-up with bad data, a failed update), or its
+    arguments were refused before the call (wrong sizes, an unknown setting)."""
 
 
 def library_path() -> str | None:
@@ -263,18 +265,34 @@ def _ptr(a: Array | None) -> Any:
     return None if a is None else a.ctypes.data_as(_P_F)
 
 
+def _vector(a: Any, size: int, what: str) -> Array:
+    """``a`` as a contiguous float64 vector of ``size`` values (else :class:`CApiError`)."""
+    v = np.ascontiguousarray(a, dtype=np.float64)
+    if v.shape != (size,):
+        raise CApiError(f"OSQP {what}: expected {size} values, got shape {v.shape}")
+    return v
+
+
 def _check(rc: int, what: str) -> None:
     if rc != 0:
         raise CApiError(f"OSQP {what} failed with error code {rc}")
 
 
-def _view(addr: int, offset: int, dtype: Any, count: int, stride: int = 0) -> NDArray[Any]:
+def _view(
+    owner: Any, addr: int, offset: int, dtype: Any, count: int, stride: int = 0
+) -> NDArray[Any]:
     """A numpy view of ``count`` values of ``dtype`` at ``addr + offset``, ``stride`` bytes
-    apart (0: contiguous): OSQP's own memory, valid while its solver lives."""
+    apart (0: contiguous): OSQP's own memory, valid while its solver (``owner``, which the
+    view keeps alive) lives."""
     itemsize = np.dtype(dtype).itemsize
     step = stride or itemsize
     buf = (ctypes.c_uint8 * (offset + (count - 1) * step + itemsize)).from_address(addr)
+    buf.owner = owner  # (the view keeps the solver alive)
     return np.ndarray((count,), dtype=dtype, buffer=buf, offset=offset, strides=(step,))
+
+
+class _Lifetime:
+    """A token whose collection frees one OSQP solver (``osqp_cleanup``)."""
 
 
 class CSolver:
@@ -303,12 +321,22 @@ class CSolver:
         for k, v in settings.items():
             if k not in names:
                 raise CApiError(f"unknown OSQP setting {k!r}")
-            setattr(st, k, type(getattr(st, k))(v))
+            try:
+                setattr(st, k, type(getattr(st, k))(v))
+            except (TypeError, ValueError) as exc:
+                raise CApiError(f"OSQP setting {k!r}: {v!r} is not a number") from exc
+        n, m = p.shape[0], a.shape[0]
+        if p.shape != (n, n) or a.shape[1] != n:
+            raise CApiError(f"OSQP setup: P is {p.shape} and A {a.shape}: need (n, n), (m, n)")
+        p = sp.triu(p, format="csc")  # (OSQP takes P's upper triangle, CSC)
+        a = sp.csc_matrix(a)
+        p.sort_indices()
+        a.sort_indices()
+        self.nnz_p, self.nnz_a = p.nnz, a.nnz
         pc, keep_p = _csc(p)
         ac, keep_a = _csc(a)
-        vecs = [np.ascontiguousarray(v, dtype=np.float64) for v in (q, lo, hi)]
+        vecs = [_vector(v, size, "setup") for v, size in ((q, n), (lo, m), (hi, m))]
         solver = ctypes.POINTER(_Solver)()
-        n, m = p.shape[0], a.shape[0]
         rc = lib.osqp_setup(
             ctypes.byref(solver), ctypes.byref(pc), _ptr(vecs[0]), ctypes.byref(ac),
             _ptr(vecs[1]), _ptr(vecs[2]), m, n, ctypes.byref(st),
@@ -317,7 +345,10 @@ class CSolver:
         _check(int(rc), "setup")
         self.address = int(ctypes.cast(solver, ctypes.c_void_p).value or 0)
         self.n, self.m = n, m
-        self._finalizer = weakref.finalize(self, lib.osqp_cleanup, self.address)
+        # OSQP's memory lives as long as the solver and every view of it (no cycle: the views
+        # hold the lifetime token, not the solver)
+        self._life = _Lifetime()
+        self._finalizer = weakref.finalize(self._life, lib.osqp_cleanup, self.address)
         s = solver.contents
         info = ctypes.addressof(s.info.contents)
         sv, it, pr = _Info.status_val.offset, _Info.iter.offset, _Info.prim_res.offset
@@ -326,13 +357,21 @@ class CSolver:
         y_addr = ctypes.cast(sol.y, ctypes.c_void_p).value or 0
         self.handle = SolverHandle(
             self.address,
-            _view(info, sv, np.int32, 2, it - sv),
-            _view(info, pr, np.float64, 1),
-            _view(x_addr, 0, np.float64, n),
-            _view(y_addr, 0, np.float64, m),
-            _view(ctypes.addressof(s.settings.contents), _Settings.rho.offset, np.float64, 1),
+            _view(self._life, info, sv, np.int32, 2, it - sv),
+            _view(self._life, info, pr, np.float64, 1),
+            _view(self._life, x_addr, 0, np.float64, n),
+            _view(self._life, y_addr, 0, np.float64, m),
+            _view(
+                self._life,
+                ctypes.addressof(s.settings.contents),
+                _Settings.rho.offset,
+                np.float64,
+                1,
+            ),
             float(st.rho),
         )
+        #: OSQP's own timers of the last calls (s): setup, solve, update, polish, run
+        self.times = _view(self._life, info, _Info.setup_time.offset, np.float64, 5)
 
     # ---- the extension object's methods (the generic path of ShootingQp) ---------------------
     def update_data_vec(
@@ -342,22 +381,27 @@ class CSolver:
         u: Array | None = None,
     ) -> None:
         """``osqp_update_data_vec`` (None: leave that vector)."""
-        _check(
-            int(self._lib.osqp_update_data_vec(self.address, _ptr(q), _ptr(l), _ptr(u))),
-            "update_data_vec",
-        )
+        what = "update_data_vec"
+        qv = None if q is None else _vector(q, self.n, what)
+        lv = None if l is None else _vector(l, self.m, what)
+        uv = None if u is None else _vector(u, self.m, what)
+        rc = self._lib.osqp_update_data_vec(self.address, _ptr(qv), _ptr(lv), _ptr(uv))
+        _check(int(rc), what)
 
     def update_data_mat(self, P_x: Array | None, P_i: None, A_x: Array | None, A_i: None) -> None:
         """``osqp_update_data_mat`` with every entry's new value (no index lists)."""
-        np_ = 0 if P_x is None else P_x.size
-        na = 0 if A_x is None else A_x.size
-        rc = self._lib.osqp_update_data_mat(self.address, _ptr(P_x), None, np_, _ptr(A_x), None, na)
+        what = "update_data_mat"
+        px = None if P_x is None else _vector(P_x, self.nnz_p, what)
+        ax = None if A_x is None else _vector(A_x, self.nnz_a, what)
+        np_ = 0 if px is None else px.size
+        na = 0 if ax is None else ax.size
+        rc = self._lib.osqp_update_data_mat(self.address, _ptr(px), None, np_, _ptr(ax), None, na)
         _check(int(rc), "update_data_mat")
 
     def warm_start(self, x: Array, y: Array) -> None:
         """``osqp_warm_start`` with primal ``x`` and dual ``y`` (scaled problem)."""
-        xs = np.ascontiguousarray(x, dtype=np.float64)
-        ys = np.ascontiguousarray(y, dtype=np.float64)
+        xs = _vector(x, self.n, "warm_start")
+        ys = _vector(y, self.m, "warm_start")
         _check(int(self._lib.osqp_warm_start(self.address, _ptr(xs), _ptr(ys))), "warm_start")
 
     def solve(self) -> None:

@@ -58,6 +58,10 @@ class TimingRun:
     max_abs_u: float = 0.0
     sample_period_s: float = 0.1
     setup_s: float = 0.0
+    #: per step (steps, 4), s: the preparation's and the feedback's compiled call, OSQP's
+    #: update (refactorization) and solve timers (:meth:`RtiController.phase_seconds`; NaN
+    #: where the phases did not run as the compiled C-API calls)
+    phases: Array | None = None
 
     def deadline_misses(self, budget_s: float | None = None) -> dict[str, int]:
         """Steps whose total time exceeded the sample period (and ``budget_s`` if given)."""
@@ -82,6 +86,33 @@ class TimingRun:
             "tracking_cost": self.tracking_cost,
             "max_abs_u": self.max_abs_u,
             "setup_ms": 1e3 * self.setup_s,
+            "breakdown_ms": self.breakdown(),
+        }
+
+    def breakdown(self) -> dict[str, dict[str, float]] | None:
+        """Where each phase's time goes, p50 and p99 in ms: its compiled call (of which OSQP's
+        update, the refactorization, or its solve) and Python (the phase's time minus the
+        compiled call: argument handling, checks, the result record). None when no step ran
+        as the compiled C-API calls."""
+        ph = self.phases
+        if ph is None or not np.isfinite(ph).any():
+            return None
+        ok = np.all(np.isfinite(ph), axis=1)
+
+        def pct(v: Array) -> dict[str, float]:
+            return {
+                "p50": float(np.percentile(1e3 * v, 50)),
+                "p99": float(np.percentile(1e3 * v, 99)),
+            }
+
+        prep, fb = self.preparation_s[ok], self.feedback_s[ok]
+        return {
+            "preparation_compiled": pct(ph[ok, 0]),
+            "preparation_osqp_update": pct(ph[ok, 2]),
+            "preparation_python": pct(prep - ph[ok, 0]),
+            "feedback_compiled": pct(ph[ok, 1]),
+            "feedback_osqp_solve": pct(ph[ok, 3]),
+            "feedback_python": pct(fb - ph[ok, 1]),
         }
 
 
@@ -115,6 +146,7 @@ def run_timing(
     fb = np.zeros(steps)
     tot = np.zeros(steps)
     iters = np.zeros(steps, dtype=np.int64)
+    phases = np.full((steps, 4), np.nan)
     statuses: Counter[str] = Counter()
     fallbacks = 0
     cost = 0.0
@@ -136,6 +168,9 @@ def run_timing(
             fb[k] = res.timing.feedback_s
             tot[k] = res.timing.total_s
             iters[k] = res.qp_iterations
+            ph = ctrl.phase_seconds()
+            if ph is not None and res.status.ok and not res.used_fallback:
+                phases[k] = ph
             statuses[res.status.value] += 1
             fallbacks += res.used_fallback
             e = x - ref_states[k]
@@ -155,4 +190,6 @@ def run_timing(
             gc.unfreeze()
             if gc_was_enabled:
                 gc.enable()
-    return TimingRun(horizon, prep, fb, tot, iters, statuses, fallbacks, cost, umax, dt, setup_s)
+    return TimingRun(
+        horizon, prep, fb, tot, iters, statuses, fallbacks, cost, umax, dt, setup_s, phases
+    )

@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from . import kernels, osqp_capi, rti_kernels
+from . import capi_kernels, kernels, osqp_capi, rti_kernels
 from .config import NmpcConfig
+from .frame import KernelFrame
 from .kernels import as_kernel_arg
 from .measurement import as_state, require_initial_state, time_ok
 from .outcome import SolveOutcome, out_iterations, retry_cold
@@ -31,9 +32,22 @@ from .vehicle import Vehicle
 Array = NDArray[np.float64]
 
 
+#: which pack of the kernel frame is the reference cache (rebuilt when the cache is refilled)
+_FRAME_REFERENCE = 3
+_STATE_SHAPE = (8,)
+
 #: what :func:`rti_nmpc.rti_kernels.feedback_kernel` returns: ``(b, V, vdot_lbsc, feasible,
 #: softened, fallback, |a|_1)`` of the stability row at the measurement
 FeedbackRow = tuple[float, float, float, bool, bool, bool, float]
+
+
+class PhaseSeconds(NamedTuple):
+    """The compiled share of a step's phases (s; see :meth:`RtiController.phase_seconds`)."""
+
+    preparation_compiled_s: float  # the preparation's one compiled call (OSQP update included)
+    feedback_compiled_s: float  # the feedback's one compiled call (OSQP solve included)
+    osqp_update_s: float  # OSQP's timer of its data updates (the refactorization)
+    osqp_solve_s: float  # OSQP's timer of the solve
 
 
 class RtiController(ShootingController):
@@ -56,8 +70,8 @@ class RtiController(ShootingController):
         self._yaw_branch = 0
         cfg = self.config
         # the fused phases call OSQP's C API from compiled code where it works (osqp_capi)
-        self.qp.use_capi = self._fused_ok and rti_kernels.CAPI
-        if self._fused_ok and not rti_kernels.CAPI:
+        self.qp.use_capi = self._fused_ok and capi_kernels.CAPI
+        if self._fused_ok and not capi_kernels.CAPI:
             kernels.announce_fallback("capi", str(osqp_capi.layout_problem() or "no llvmlite"))
         #: what the fused kernels read (rti_nmpc.rti_kernels): constants and the guess buffers
         self._params = ProblemParams(
@@ -86,13 +100,19 @@ class RtiController(ShootingController):
             )
         )
         self._params_arg = as_kernel_arg(self._params)
+        self._inexact_prim_res = float(cfg.inexact_prim_res)
+        self._same_tol = 1e-6 * self._dt  # (see _same_time)
         self._kref: ReferenceCache | None = None
         self._kref_arg: tuple[Any, ...] = ()
         self._ws_arg: tuple[Any, ...] | None = None  # (set at the first fused preparation)
         self._bounds_arg: tuple[Any, ...] = ()
         self._scaling_arg: tuple[Any, ...] = ()
-        #: the QP's OSQP C-API handle as the phase kernels take it (None: not through it)
-        self._capi_arg: tuple[Any, ...] | None = None
+        #: every pack of the fused phases as two flat tables, when they call OSQP's C API
+        #: (rti_nmpc.frame; None: not through it)
+        self._frame: KernelFrame | None = None
+        self._fast = False  # feedback may go straight to the compiled phase (see feedback)
+        self._prep_kernel_s = math.nan  # the last compiled calls' wall times (phase_seconds)
+        self._fb_kernel_s = math.nan
         self._z_buf = np.zeros(0)  # the solution of the C-API feedback phase (y: _y_store)
 
     def initialize(self, x: Array, t: float) -> float:
@@ -117,6 +137,25 @@ class RtiController(ShootingController):
         self._prepared_t = t
         self._prep_s = 0.0
         return time.perf_counter() - t0
+
+    def phase_seconds(self) -> PhaseSeconds | None:
+        """Where the last step's time went, when its phases ran as the compiled C-API calls
+        (None otherwise): the wall time of each compiled call (Python's share of a phase is
+        its :class:`~rti_nmpc.result.Timing` minus that) and OSQP's own timers inside them
+        (the update: the KKT refactorization; the solve: the ADMM iterations)."""
+        handle = self.qp.capi
+        if handle is None or self._frame is None:
+            return None
+        times = self.qp._raw.times
+        return PhaseSeconds(
+            self._prep_kernel_s, self._fb_kernel_s, float(times[2]), float(times[1])
+        )
+
+    def reset(self) -> None:
+        """:meth:`ShootingController.reset`, and forget a preparation made before it."""
+        super().reset()
+        self._prepared_t = None
+        self._fused_t = None
 
     def prepare(self, t: float) -> None:
         """Preparation phase for the feedback at time ``t`` (s, the measurement's time): shift,
@@ -165,6 +204,8 @@ class RtiController(ShootingController):
             kref = ReferenceCache(c.state, c.eta_dot, c.eta_ddot, self._q_u)
             self._kref = kref
             self._kref_arg = as_kernel_arg(kref)
+            if self._frame is not None:
+                self._frame.replace(_FRAME_REFERENCE, self._kref_arg)
         return self._kref_arg
 
     def _workspace_args(self) -> tuple[Any, ...]:
@@ -177,8 +218,15 @@ class RtiController(ShootingController):
             self._bounds_arg = as_kernel_arg(ws.bounds)
             self._scaling_arg = as_kernel_arg(ws.scaling)
             capi = self.qp.capi
-            self._capi_arg = None if capi is None else as_kernel_arg(capi)
-            self._z_buf = np.zeros(self.qp.nz)
+            if capi is not None:  # every pack in one frame (rti_nmpc.frame)
+                self._z_buf = np.zeros(self.qp.nz)
+                self._frame = KernelFrame(
+                    (self._lin_arg, self._params_arg, self._ws_arg, self._kernel_reference(),
+                     self._guess_arg, self._row_arg, capi,
+                     (self._z_buf, self._x_bounds, self._jump_tol))
+                )  # fmt: skip
+                # the feedback's fast path (:meth:`feedback`): the measurement is the problem's
+                self._fast = not (self._compensating or self._dist_on)
         return self._ws_arg
 
     def _prepare_fused(self, t: float, shift: bool) -> None:
@@ -189,15 +237,16 @@ class RtiController(ShootingController):
         has_y = self.y is not None
         y = self.y if self.y is not None else self._y_zero
         ws = self._workspace_args()
-        if self._capi_arg is not None:  # one compiled call, OSQP's C API included
-            m, scale, l1, rc = rti_kernels.prepare_phase(
-                self._lin_arg, self._params_arg, ws, self._kernel_reference(), self._guess_arg,
-                self._row_arg, y, k0, shift, has_y, self._capi_arg,
-            )  # fmt: skip
+        kref = self._kernel_reference()
+        fr = self._frame
+        if fr is not None:  # one compiled call, OSQP's C API included
+            tk = time.perf_counter()
+            m, scale, l1, rc = capi_kernels.prepare_phase(fr.ints, fr.floats, y, k0, shift, has_y)
+            self._prep_kernel_s = time.perf_counter() - tk
         else:
             m, scale, l1 = rti_kernels.prepare_kernel(
-                self._lin_arg, self._params_arg, ws, self._kernel_reference(), self._guess_arg,
-                self._row_arg, y, k0, shift, has_y,
+                self._lin_arg, self._params_arg, ws, kref, self._guess_arg, self._row_arg, y, k0,
+                shift, has_y,
             )  # fmt: skip
             rc = 1
         self._k0, self._yaw_branch = k0, m
@@ -210,17 +259,25 @@ class RtiController(ShootingController):
             qp.push_fused(has_y)
         self._fused_t = t
 
-    def _feedback_capi(self, xa: Array, t: float, prep_s: float, t_start: float) -> StepResult:
+    def _feedback_capi(
+        self, xa: Array, t: float, prep_s: float, t_start: float
+    ) -> StepResult | None:
         """:meth:`feedback` after a fused preparation, in one compiled call that also solves
-        through OSQP's C API (:func:`rti_nmpc.rti_kernels.feedback_phase`); slow paths
-        (fallbacks) go through the generic code."""
-        out = rti_kernels.feedback_phase(
-            self._params_arg, self._bounds_arg, self._kref_arg, self._row_arg, xa,
-            float(self.X[0, 3]), self._k0, self._yaw_branch, self._a_hat_scale,
-            self._a_hat_l1, self._capi_arg, self._scaling_arg, self._guess_arg, self._z_buf,
-            self._y_store, float(self.config.inexact_prim_res),
+        through OSQP's C API (:func:`rti_nmpc.capi_kernels.feedback_phase`); slow paths
+        (fallbacks) go through the generic code. None, with nothing touched, when ``xa`` is
+        not plausible or jumped away from the guess (the caller's generic checks decide)."""
+        fr = self._frame
+        assert fr is not None
+        tk = time.perf_counter()
+        code, out = capi_kernels.feedback_phase(
+            fr.ints, fr.floats, xa, self._k0, self._yaw_branch, self._a_hat_scale,
+            self._a_hat_l1, self._inexact_prim_res,
         )  # fmt: skip
+        self._fb_kernel_s = time.perf_counter() - tk
+        if code:  # not plausible, or jumped away from the guess: nothing was touched
+            return None
         self._fused_t = None
+        self._prepared_t = None
         row: FeedbackRow = out[:7]
         if row[5]:  # the policy says: fall back
             fb = self._fused_outcome(
@@ -242,8 +299,10 @@ class RtiController(ShootingController):
     def _feedback_fused(self, xa: Array, t: float, prep_s: float, t_start: float) -> StepResult:
         """:meth:`feedback` after a fused preparation: one kernel before and one after the
         OSQP solve; slow paths (fallbacks) go through the generic code."""
-        if self._capi_arg is not None:
-            return self._feedback_capi(xa, t, prep_s, t_start)
+        if self._frame is not None:
+            res = self._feedback_capi(xa, t, prep_s, t_start)
+            # (None: a prediction outside the plausibility bounds or away from the guess)
+            return res if res is not None else self._solve_cold(xa, t, prep_s, t_start)
         row: FeedbackRow = rti_kernels.feedback_kernel(
             self._params_arg,
             self._bounds_arg,
@@ -405,6 +464,22 @@ class RtiController(ShootingController):
         from a cold start in the same step (``sqp_iterations`` 2) before the fallback.
         """
         t_start = time.perf_counter()
+        ft = self._fused_t
+        if (  # the fast path: prepared for this t, no prediction or estimate in between
+            self._fast
+            and ft is not None
+            and self._prepared_t is ft
+            and isinstance(t, float)
+            and abs(t - ft) <= self._same_tol
+            and type(x) is np.ndarray
+            and x.shape == _STATE_SHAPE
+            and x.dtype == np.float64
+            and not self._stale
+        ):
+            res = self._feedback_capi(x, ft, self._prep_s, t_start)
+            if res is not None:
+                self._prep_s = 0.0
+                return res
         tm = t
         if tm is None:
             tm = (self._prepared_t if self._prepared_t is not None else self._t_solution) - (

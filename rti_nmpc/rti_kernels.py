@@ -41,13 +41,11 @@ these kernels must reproduce (tests/core/test_core_kernels.py compares the close
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from . import osqp_capi
-from .kernels import HAVE_NUMBA, jit_helper, jit_kernel
+from .kernels import jit_helper, jit_kernel
 from .packs import (
     Guess,
     Linearization,
@@ -57,7 +55,6 @@ from .packs import (
     QpWorkspace,
     ReferenceCache,
     RowState,
-    SolverHandle,
 )
 
 Array = NDArray[np.float64]
@@ -70,29 +67,32 @@ TWO_PI = 2.0 * math.pi
 PACKS_DIGEST = "4b8df957a36fd73e"
 
 
-#: True when the phase kernels can call OSQP's C API (numba, and rti_nmpc.osqp_capi usable)
-CAPI = HAVE_NUMBA and osqp_capi.load_for_kernels()
-if CAPI:
-    from numba import types as _nt
-
-    # OSQP's C functions by name (pointers passed as integer addresses; OSQPInt is int32)
-    _osqp_solve: Any = _nt.ExternalFunction("osqp_solve", _nt.int32(_nt.intp))
-    _osqp_update_data_vec: Any = _nt.ExternalFunction(
-        "osqp_update_data_vec", _nt.int32(_nt.intp, _nt.intp, _nt.intp, _nt.intp)
-    )
-    _osqp_update_data_mat: Any = _nt.ExternalFunction(
-        "osqp_update_data_mat",
-        _nt.int32(_nt.intp, _nt.intp, _nt.intp, _nt.int32, _nt.intp, _nt.intp, _nt.int32),
-    )
-    _osqp_warm_start: Any = _nt.ExternalFunction(
-        "osqp_warm_start", _nt.int32(_nt.intp, _nt.intp, _nt.intp)
-    )
-    _osqp_update_rho: Any = _nt.ExternalFunction(
-        "osqp_update_rho", _nt.int32(_nt.intp, _nt.float64)
-    )
-
-
 # ---- leaves, also called from Python by the generic (numpy-reference) path ------------------
+@jit_kernel
+def within_bounds(x, bounds):
+    """True when every ``|x[i]| <= bounds[i]`` (False for a NaN): the measurement's
+    plausibility test (:mod:`rti_nmpc.measurement`)."""
+    for i in range(x.shape[0]):
+        v = x[i]
+        if not (-bounds[i] <= v <= bounds[i]):
+            return False
+    return True
+
+
+@jit_kernel
+def far_from(x, guess, tol):
+    """True when the state ``x`` (8,) differs from ``guess`` (8,) by more than ``tol`` (8,) in
+    any component (the yaw difference wrapped to (-pi, pi]; False for equal states): the
+    measurement jumped away from the guess (:mod:`rti_nmpc.measurement`)."""
+    for i in range(8):
+        d = x[i] - guess[i]
+        if i == 3:
+            d = (d + math.pi) % (2.0 * math.pi) - math.pi
+        if not abs(d) <= tol[i]:
+            return True
+    return False
+
+
 @jit_helper
 def _stage_input(x_guess, u_guess, i, z):
     """``z = [x_i, u_i]`` (12,)."""
@@ -594,88 +594,3 @@ def feedback_kernel(p, bd, ref, r, x, psi_guess, k0, yaw_branch, row_scale, row_
 def post_kernel(sc, g, r, zs, ys, b, u_max, project):
     """:func:`_post` for the packs as plain tuples (``QpScaling``, ``Guess``, ``RowState``)."""
     return _post(QpScaling(*sc), Guess(*g), RowState(*r), zs, ys, b, u_max, project)
-
-
-# ---- the phases with OSQP's C API called from compiled code (rti_nmpc.osqp_capi) -------------
-@jit_helper
-def _push(ws, h, has_y):
-    """Send what :func:`_prepare` wrote to OSQP: the scaled ``A`` data (refactorizes), ``q``,
-    ``l``, ``u`` and the warm start; rho back at its configured value. Returns
-    the OR of the C calls' error codes."""
-    bd = ws.bounds
-    addr = h.address
-    rc = _osqp_update_data_mat(addr, 0, 0, 0, ws.ax_s.ctypes.data, 0, ws.ax_s.shape[0])
-    rc |= _osqp_update_data_vec(addr, ws.q_s.ctypes.data, bd.lo_s.ctypes.data, bd.hi_s.ctypes.data)
-    rc |= _osqp_warm_start(addr, ws.z_ws.ctypes.data, ws.y_ws.ctypes.data)
-    if h.rho[0] != h.rho0:  # (see ShootingQp.push_fused)
-        rc |= _osqp_update_rho(addr, h.rho0)
-    return rc
-
-
-@jit_kernel
-def prepare_phase(lin, p, ws, ref, g, r, y, k0, do_shift, has_y, h):
-    """The whole preparation phase in one call: :func:`_prepare`, then :func:`_push` to the
-    solver ``h`` (a :class:`~rti_nmpc.packs.SolverHandle` as a plain tuple). Returns
-    ``(yaw_branch, row_scale, row_l1, error_code)``."""
-    w = _workspace(ws)
-    branch, scale, l1 = _prepare(
-        Linearization(*lin), ProblemParams(*p), w, ReferenceCache(*ref), Guess(*g), RowState(*r),
-        y, k0, do_shift, has_y,
-    )  # fmt: skip
-    rc = _push(w, SolverHandle(*h), has_y)
-    return branch, scale, l1, rc
-
-
-@jit_helper
-def _solve(h, bd, zbuf, ybuf):
-    """Push ``l``/``u`` and solve; the scaled solution copied into ``zbuf``/``ybuf``. Returns
-    ``(status_val, iterations, prim_res)``."""
-    addr = h.address
-    _osqp_update_data_vec(addr, 0, bd.lo_s.ctypes.data, bd.hi_s.ctypes.data)
-    _osqp_solve(addr)
-    for i in range(zbuf.shape[0]):
-        zbuf[i] = h.x[i]
-    for i in range(ybuf.shape[0]):
-        ybuf[i] = h.y[i]
-    return h.info_i[0], h.info_i[1], h.info_f[0]
-
-
-@jit_kernel
-def feedback_phase(p, bd, ref, r, x, psi_guess, k0, yaw_branch, row_scale, row_l1, h, sc, g,
-                   zbuf, ybuf, inexact_prim_res):  # fmt: skip
-    """The whole feedback phase in one call: :func:`_feedback` (``x_0``, the stability row at
-    the measurement, the bounds), the solve through OSQP's C API, and, when the solution is
-    usable (solved, or capped with ``prim_res <= inexact_prim_res``), :func:`_post` (unscale,
-    store the guess, the applied input ``r.u_out``).
-
-    Returns ``(b, V, vdot_lbsc, feasible, softened, fallback, |a|_1, status_val, iterations,
-    prim_res, usable, finite, projected, a.u_out)``; ``zbuf``/``ybuf`` hold the solution
-    (unscaled when usable, as OSQP returned it otherwise)."""
-    pp = ProblemParams(*p)
-    bds = QpBounds(*bd)
-    rr = RowState(*r)
-    b, v, vdl, feasible, softened, fallback, l1 = _feedback(
-        pp, bds, ReferenceCache(*ref), rr, x, psi_guess, k0, yaw_branch, row_scale, row_l1
-    )
-    status = 0
-    iters = 0
-    prim = 0.0
-    usable = False
-    finite = False
-    projected = False
-    au = 0.0
-    if not fallback:
-        status, iters, prim = _solve(SolverHandle(*h), bds, zbuf, ybuf)
-        capped = status == 7 or status == 8
-        usable = (
-            status == 1
-            or status == 2
-            or (capped and inexact_prim_res > 0.0 and prim <= inexact_prim_res)
-        )
-        if usable:
-            project = pp.stab_on and feasible
-            finite, projected, au = _post(
-                QpScaling(*sc), Guess(*g), rr, zbuf, ybuf, b, pp.u_max, project
-            )
-    return (b, v, vdl, feasible, softened, fallback, l1, status, iters, prim, usable, finite,
-            projected, au)  # fmt: skip

@@ -8,9 +8,10 @@ Runs the closed loop with the controller's own (nominal) model as the plant — 
 benchmark of the paper's circle by default; with SCENARIO, that scenario's reference,
 initial state and controller settings (obstacles included) — and reports, per horizon,
 p50/p90/p99/p99.9/max of preparation, feedback (measurement -> command) and total step
-time, QP iterations, solver status counts, fallbacks and deadline misses against the
-sample period and a budget. The controller is initialized (first guess, OSQP setup)
-before the loop; that one-time cost is reported as ``setup_ms``. ``--backend``
+time, where the median phase goes (its compiled call, OSQP's update or solve inside it, and
+Python's share), QP iterations, solver status counts, fallbacks and deadline misses against
+the sample period and a budget (default 0.5 ms). The controller is initialized (first
+guess, OSQP setup) before the loop; that one-time cost is reported as ``setup_ms``. ``--backend``
 re-solves every step's QP with other back-ends through qpsolvers (time of a cold solve
 and agreement of u0 with OSQP's), see :mod:`sim.backends`.
 
@@ -23,6 +24,10 @@ JSON (``--json``; ``-`` for stdout)::
                    "qp_iters": {"p50", "max"}, "status_counts": {status: count},
                    "fallback_steps": int, "tracking_cost": float, "max_abs_u": float,
                    "setup_ms": float,
+                   "breakdown_ms": {"preparation_compiled", "preparation_osqp_update",
+                                    "preparation_python", "feedback_compiled",
+                                    "feedback_osqp_solve", "feedback_python": {"p50", "p99"}}
+                                   | null,   # the compiled C-API path only
                    "deadline_misses": {"sample_period": int, "budget": int},
                    "backends": [{"solver", "median_ms", "p99_ms", "max_abs_du0",
                                  "median_abs_du0", "failures"}]   # with --backend
@@ -72,8 +77,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--budget-ms",
         type=budget_ms_arg,
-        default=1.0,
-        help="step-time budget for the miss count (default 1 ms)",
+        default=0.5,
+        help="step-time budget for the miss count (default 0.5 ms)",
     )
     p.add_argument(
         "--json", default=None, metavar="PATH", help="write the results as JSON ('-': stdout)"
@@ -222,6 +227,16 @@ def _print(s: dict[str, Any], budget_ms: float) -> None:
         print(
             f"  {key[:-3]:<12}"
             + "".join(f"{st[k]:9.3f}" for k in ("p50", "p90", "p99", "p999", "max"))
+        )
+    bd = s.get("breakdown_ms")
+    if bd is not None:
+        p50 = {k: v["p50"] for k, v in bd.items()}
+        print(
+            f"  p50 breakdown: preparation = compiled {p50['preparation_compiled']:.3f} "
+            f"(OSQP update {p50['preparation_osqp_update']:.3f}) + Python "
+            f"{p50['preparation_python']:.3f}; feedback = compiled {p50['feedback_compiled']:.3f} "
+            f"(OSQP solve {p50['feedback_osqp_solve']:.3f}) + Python "
+            f"{p50['feedback_python']:.3f} ms"
         )
     dm = s["deadline_misses"]
     print(

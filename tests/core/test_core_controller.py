@@ -194,16 +194,17 @@ def test_injected_nan_solution_falls_back_then_recovers(monkeypatch, kernels):
     real = {name: getattr(qp, name) for name in ("solve_feedback", "solve_fused")}
     for name, fn in real.items():
         monkeypatch.setattr(qp, name, nan_version(fn))
-    handle = ctrl._capi_arg  # the compiled path reads OSQP's solution through its C API
-    if handle is not None:  # ... there, OSQP's solution vector is swapped for NaNs
-        ctrl._capi_arg = (*handle[:3], np.full(qp.nz, np.nan), *handle[4:])
+    # the compiled path reads OSQP's solution through its C API: there, the dual scaling
+    # (which the solution is unscaled with) is made NaN for this step
+    s_y = qp.workspace.scaling.s_y if qp.capi is not None else np.zeros(0)
+    kept = s_y.copy()
+    s_y[:] = np.nan
     res = ctrl.step(x, 1.0)
     assert res.status is Status.NUMERICAL_ERROR and res.fallback is Fallback.NON_FINITE_SOLUTION
     assert np.all(np.isfinite(res.u0)) and np.all(np.abs(res.u0) <= 1.0)
     for name, fn in real.items():
         monkeypatch.setattr(qp, name, fn)
-    if handle is not None:
-        ctrl._capi_arg = handle
+    s_y[:] = kept
     x = rk4_step(VEH, x, res.u0, 0.1, 5)
     res2 = ctrl.step(x, 1.1)
     assert res2.status.ok and not res2.used_fallback

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from rti_nmpc import kernels, osqp_capi, rti_kernels
+from rti_nmpc import capi_kernels, kernels, osqp_capi
 
 _NO_NUMBA = """
 import logging, sys
@@ -55,4 +55,4 @@ def test_the_capi_fallback_is_said_once(caplog: pytest.LogCaptureFixture) -> Non
 def test_here_the_compiled_path_calls_osqp_through_its_c_api() -> None:
     """On our machines (the osqp wheel, numba), the fast path is the one taken by default."""
     assert osqp_capi.layout_problem() is None
-    assert rti_kernels.CAPI
+    assert capi_kernels.CAPI

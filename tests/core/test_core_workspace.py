@@ -87,10 +87,10 @@ def test_the_fused_path_writes_the_measured_state_through_the_workspace() -> Non
 
 _PROBE = """
 import json
-from rti_nmpc import kernels, rti_kernels
+from rti_nmpc import capi_kernels, kernels, rti_kernels
 kernels.warm_up()
 assert not kernels.cache_is_cold()  # every entry loaded or compiled and cached (no helper)
-mods = {"rti_nmpc.kernels", "rti_nmpc.rti_kernels"}
+mods = {"rti_nmpc.kernels", "rti_nmpc.rti_kernels", "rti_nmpc.capi_kernels"}
 assert all(k.targetoptions.get("inline") == "always" for k in kernels.HELPERS)
 entries = [k for k in kernels.KERNELS if k.py_func.__module__ in mods]
 assert len(entries) >= 7 and len(kernels.HELPERS) >= 10, (len(entries), len(kernels.HELPERS))
@@ -114,6 +114,18 @@ def test_the_warm_up_compiles_every_kernel_of_the_rti_path() -> None:
     )
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+
+
+def test_the_capi_kernels_file_records_the_kernels_file_it_was_written_for() -> None:
+    """The C-API phases inline the helpers of rti_kernels.py, but numba's cache checks only
+    their own file: a change of rti_kernels.py must come with a new RTI_KERNELS_DIGEST in
+    capi_kernels.py, which recompiles them."""
+    from rti_nmpc import capi_kernels
+
+    assert capi_kernels.source_digest() == capi_kernels.RTI_KERNELS_DIGEST, (
+        "rti_nmpc/rti_kernels.py changed: set RTI_KERNELS_DIGEST in rti_nmpc/capi_kernels.py "
+        f"to {capi_kernels.source_digest()!r}"
+    )
 
 
 def test_the_kernels_file_records_the_packs_it_was_written_for() -> None:

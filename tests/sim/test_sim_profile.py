@@ -31,7 +31,18 @@ def test_profile_cli_writes_documented_json(tmp_path):
         assert sum(h["status_counts"].values()) == 30
         assert h["tracking_cost"] > 0 and h["max_abs_u"] <= 1.0
         assert h["deadline_misses"]["sample_period"] <= 1  # the first step includes setup
+        bd = h["breakdown_ms"]  # (the compiled C-API path: numba and the osqp wheel here)
+        if bd is not None:
+            prep, fb = h["preparation_ms"]["p50"], h["feedback_ms"]["p50"]
+            for phase, osqp in (("preparation", "osqp_update"), ("feedback", "osqp_solve")):
+                assert 0 < bd[f"{phase}_{osqp}"]["p50"] <= bd[f"{phase}_compiled"]["p50"]
+                assert bd[f"{phase}_python"]["p50"] > 0
+            # the parts are of the same steps: compiled + Python medians near the phase's
+            assert (
+                bd["feedback_compiled"]["p50"] <= fb and bd["preparation_compiled"]["p50"] <= prep
+            )
     assert png.stat().st_size > 10_000
+    assert data["budget_ms"] == 0.5  # the deadline
 
 
 def test_profile_cli_rejects_bad_horizons(capsys):
