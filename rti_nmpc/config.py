@@ -69,9 +69,14 @@ class OsqpSettings:
     """OSQP settings used by the controllers (deterministic, bounded).
 
     ``time_limit_s`` caps one QP solve (0 disables the cap); ``max_iter`` caps ADMM
-    iterations. ``check_termination`` is the interval (in iterations) of the
-    convergence check. ``scaling`` is the number of Ruiz equilibration passes of our own
-    fixed scaling, computed once at setup (OSQP's own scaling is off: it would be
+    iterations, the step's deterministic budget. 100: on the circle from rest the 2-3 hardest
+    QPs of the saturated start-up (the stability row active at a vertex of the input box) take
+    117-400 iterations to converge, every other one under 100; one iteration costs about
+    2.4 / 7.4 / 19 us at N = 7 / 20 / 50 (60 keep the step under 1.5 ms at N = 50, at the
+    price of more capped solves). A solve the cap cuts short is applied when its primal
+    residual is within ``NmpcConfig.inexact_prim_res``. ``check_termination`` is the interval
+    (in iterations) of the convergence check. ``scaling`` is the number of Ruiz equilibration
+    passes of our own fixed scaling, computed once at setup (OSQP's own scaling is off: it would be
     recomputed at every matrix update). ``check_dualgap`` adds OSQP 1.x's duality-gap test
     to the termination check (off: the primal/dual residual tests decide, as in OSQP 0.6).
     ``adaptive_rho_interval`` must be fixed
@@ -80,7 +85,7 @@ class OsqpSettings:
 
     eps_abs: float = 1e-5
     eps_rel: float = 2.5e-5
-    max_iter: int = 400
+    max_iter: int = 100
     time_limit_s: float = 0.02
     rho: float = 0.1
     sigma: float = 1e-6
@@ -153,7 +158,7 @@ WEIGHT_PROFILES: dict[str, dict[str, Any]] = {
         "r_diag": (10.0, 10.0, 10.0, 10.0),
         "input_cost_about": "reference",
         # the saturated start (the vehicle far from the path, the row active) can need more
-        # ADMM iterations than the paper's 400; the time limit still bounds a solve (50 ms, half
+        # ADMM iterations than the default budget; the time limit still bounds a solve (50 ms, half
         # the sample: on a loaded flight computer 20 ms cut solves short)
         "osqp": OsqpSettings(max_iter=4000, time_limit_s=0.05),
         # ... and when even that is cut short by the time limit, a nearly feasible iterate
@@ -227,8 +232,14 @@ class NmpcConfig:
         inexact_prim_res: a QP stopped by OSQP's iteration or time cap is applied anyway (its
             ``u_0`` clipped to the box and projected onto the exact row (1d), as always) when
             its primal residual (OSQP's, of the scaled problem) is at most this; the status
-            still says ``max_iter_reached``/``time_limit_reached``. 0 (the default): such a
-            step takes the fallback (saturated h).
+            still says ``max_iter_reached``/``time_limit_reached``. Larger residuals, and 0,
+            take the fallback (saturated h). The default 0.1 is about 100x a solved QP's
+            (OSQP's primal tolerance is about 1e-3 here); with the paper's weights it bounds
+            the plan's dynamics defects by 2.3 mm in position and 2.2 cm/s in velocity. The
+            applied ``u_0`` satisfies the box and (1d) whatever the residual (the clip and the
+            projection); on the circle's start-up (N = 7 / 20 / 50) the iterates capped at 100
+            iterations (residuals up to 5.4e-3) gave a ``u_0`` within 0.06 of the converged
+            one (at 60 iterations: up to 3.6e-2, within 0.22).
         dead_time: dead-time compensation (see :mod:`rti_nmpc.deadtime`): ``"auto"`` uses
             the prediction model's ``Vehicle.delay_s`` (per axis), ``"off"`` none, a number
             of seconds that delay on every axis. With a dead time the measured state is
@@ -286,7 +297,7 @@ class NmpcConfig:
     obstacle_steepness_per_m: float = 5.0
     obstacle_form: ObstacleForm = "logistic"
     model_substeps: int = 1
-    inexact_prim_res: float = 0.0
+    inexact_prim_res: float = 0.1
     dead_time: DeadTimeSetting = "auto"
     disturbance: DisturbanceModel = "off"
     disturbance_bandwidth_rad_s: float = 2.0

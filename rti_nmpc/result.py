@@ -142,3 +142,13 @@ class StepResult(NamedTuple):
     def used_fallback(self) -> bool:
         """True when ``u0`` is not the QP's solution."""
         return self.fallback is not Fallback.NONE
+
+
+class PhaseSeconds(NamedTuple):
+    """The compiled share of a step's phases, s
+    (:meth:`rti_nmpc.rti.RtiController.phase_seconds`)."""
+
+    preparation_compiled_s: float  # the preparation's one compiled call (OSQP update included)
+    feedback_compiled_s: float  # the feedback's one compiled call (OSQP solve included)
+    osqp_update_s: float  # OSQP's timer of its data updates (the refactorization)
+    osqp_solve_s: float  # OSQP's timer of the solve

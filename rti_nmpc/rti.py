@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,7 +25,16 @@ from .outcome import SolveOutcome, out_iterations, retry_cold
 from .packs import Guess, ProblemParams, ReferenceCache, RowState
 from .qp import INF, QpSolution
 from .reference import Reference
-from .result import Fallback, StabilityInfo, Status, StepResult, Timing, status_from_osqp
+from .result import (
+    _OSQP_STATUS,
+    Fallback,
+    PhaseSeconds,
+    StabilityInfo,
+    Status,
+    StepResult,
+    Timing,
+    status_from_osqp,
+)
 from .shooting import ShootingController
 from .vehicle import Vehicle
 
@@ -39,15 +48,6 @@ _STATE_SHAPE = (8,)
 #: what :func:`rti_nmpc.rti_kernels.feedback_kernel` returns: ``(b, V, vdot_lbsc, feasible,
 #: softened, fallback, |a|_1)`` of the stability row at the measurement
 FeedbackRow = tuple[float, float, float, bool, bool, bool, float]
-
-
-class PhaseSeconds(NamedTuple):
-    """The compiled share of a step's phases (s; see :meth:`RtiController.phase_seconds`)."""
-
-    preparation_compiled_s: float  # the preparation's one compiled call (OSQP update included)
-    feedback_compiled_s: float  # the feedback's one compiled call (OSQP solve included)
-    osqp_update_s: float  # OSQP's timer of its data updates (the refactorization)
-    osqp_solve_s: float  # OSQP's timer of the solve
 
 
 class RtiController(ShootingController):
@@ -101,6 +101,7 @@ class RtiController(ShootingController):
         )
         self._params_arg = as_kernel_arg(self._params)
         self._inexact_prim_res = float(cfg.inexact_prim_res)
+        self._stab_on = bool(cfg.stability_constraint)
         self._same_tol = 1e-6 * self._dt  # (see _same_time)
         self._kref: ReferenceCache | None = None
         self._kref_arg: tuple[Any, ...] = ()
@@ -117,11 +118,13 @@ class RtiController(ShootingController):
 
     def initialize(self, x: Array, t: float) -> float:
         """Build the first guess from the state ``x`` at time ``t`` (rollout of the saturated
-        LBSC law), fill the QP and run OSQP's one-time setup now, outside the control loop.
+        LBSC law), fill the QP, run OSQP's one-time setup and solve that first QP now,
+        outside the control loop (:meth:`_solve_first`): the first feedback at ``x`` then
+        starts from its solution, not from zero duals.
 
-        Optional: without it the first :meth:`feedback` does this work. Returns the seconds
-        it took. With a dead time, the vehicle is assumed to have been holding (zero
-        commands) before ``t``."""
+        Optional: without it the first :meth:`feedback` does this work (and solves the first
+        QP cold). Returns the seconds it took. With a dead time, the vehicle is assumed to
+        have been holding (zero commands) before ``t``."""
         t0 = time.perf_counter()
         require_initial_state(x, t, self._x_bounds)
         xa = np.asarray(x, dtype=float)
@@ -134,9 +137,39 @@ class RtiController(ShootingController):
         self._fill(self._ref)
         self.qp.push_all()
         self.qp.warm_start(self._z_guess(), None)
+        self._solve_first(xa)
         self._prepared_t = t
         self._prep_s = 0.0
+        if self._fused_ok and self.qp.fused_ready and self._cache is not None:
+            self._workspace_args()  # the kernel frame is built here, not in the first step
         return time.perf_counter() - t0
+
+    #: OSQP calls of :meth:`_solve_first` at most (each up to ``osqp.max_iter`` iterations)
+    FIRST_SOLVE_CALLS = 10
+
+    def _solve_first(self, xa: Array) -> None:
+        """Solve the first QP (at the initial state ``xa``, along the rollout guess) to OSQP's
+        tolerance, for :meth:`initialize`. OSQP keeps its iterate between solves, so each call
+        continues the last one (at most :data:`FIRST_SOLVE_CALLS` calls). The first feedback
+        at ``xa`` converges in a few iterations from OSQP's iterate; the guess stays the
+        rollout (the linearization point) and takes the solution's duals, for a preparation
+        at the same time first. Cold, that QP is the start-up's worst at long horizons
+        (circle from rest, N = 20 / 50: 192 / 219 ADMM iterations, with the stability row or
+        without; from the solution: 3). If it is not solved (the row infeasible under the
+        ``"fallback"`` policy, a failed solve, still capped after the calls), the first
+        feedback starts cold, as without this."""
+        ref = self._ref
+        assert ref is not None  # (sampled by initialize)
+        out = self._solve_at(xa, ref)
+        for _ in range(self.FIRST_SOLVE_CALLS - 1):
+            if out.status is Status.SOLVED or not (out.status.ok or out.status.capped):
+                break
+            out = self._solve_at(xa, ref)  # (solved inaccurate or capped: continue)
+        if out.status.ok and out.fallback is Fallback.NONE and out.solution is not None:
+            self.y = out.solution.y
+        else:
+            self.qp.push_all()
+            self.qp.warm_start(self._z_guess(), None)
 
     def phase_seconds(self) -> PhaseSeconds | None:
         """Where the last step's time went, when its phases ran as the compiled C-API calls
@@ -278,16 +311,16 @@ class RtiController(ShootingController):
             return None
         self._fused_t = None
         self._prepared_t = None
+        if out[10] and out[11]:  # usable and finite: the common case, in few operations
+            return self._solved_fast(out, t, prep_s, t_start)
         row: FeedbackRow = out[:7]
         if row[5]:  # the policy says: fall back
             fb = self._fused_outcome(
                 Status.NOT_SOLVED, Fallback.STABILITY_ROW_INFEASIBLE, None, row
             )
             return self._fused_fallback(fb, t, prep_s, t_start, 0)
-        status_val, iters, prim, usable, finite, projected, au = out[7:]
+        status_val, iters, prim, usable = out[7:11]
         status = status_from_osqp(status_val)
-        if usable and finite:
-            return self._solved_result(status, iters, row, projected, au, t, prep_s, t_start)
         # (the solution was not stored: the guess and the duals are the preparation's)
         sol = QpSolution(status_val, iters, self._z_buf.copy(), self._y_store.copy(), prim)
         fallback = Fallback.NON_FINITE_SOLUTION if usable else Fallback.SOLVER_FAILED
@@ -357,41 +390,33 @@ class RtiController(ShootingController):
         )
         if not finite:
             return None
-        return self._solved_result(status, sol.iterations, row, projected, au, t, prep_s, t_start)
+        out = (*row, sol.status_val, sol.iterations, sol.prim_res, True, True, projected, au)
+        return self._solved_fast(out, t, prep_s, t_start)
 
-    def _solved_result(
-        self,
-        status: Status,
-        iterations: int,
-        row: FeedbackRow,
-        projected: bool,
-        au: float,
-        t: float,
-        prep_s: float,
-        t_start: float,
+    def _solved_fast(
+        self, out: tuple[Any, ...], t: float, prep_s: float, t_start: float
     ) -> StepResult:
-        """The step's result once a fused feedback stored a usable, finite solution."""
-        cfg = self.config
-        b, v, vdl, feasible, softened, _, a_l1 = row
+        """The step's result once a fused feedback stored a usable, finite solution, from
+        :func:`~rti_nmpc.capi_kernels.feedback_phase`'s tuple (few Python operations: the hot
+        path)."""
+        b, v, vdl, feasible, softened, _, a_l1, sv, iters, _, _, _, projected, au = out
         self.y = self._y_store
         self._t_solution = t
-        active = cfg.stability_constraint and au - b >= -1e-4 * (a_l1 + abs(b))
-        stab = StabilityInfo(
-            cfg.stability_constraint, feasible, active, softened, projected, v, vdl + au - b, vdl
-        )
+        on = self._stab_on
+        active = on and au - b >= -1e-4 * (a_l1 + abs(b))
         fb_s = time.perf_counter() - t_start
         return StepResult(
-            u0=self._u_buf.copy(),
-            status=status,
-            fallback=Fallback.NONE,
-            x_pred=self.X.copy(),
-            u_pred=self.U.copy(),
-            qp_iterations=iterations,
-            sqp_iterations=1,
-            timing=Timing(prep_s, fb_s, prep_s + fb_s),
-            stability=stab,
-            t_s=t,
-            disturbance=self._dist.copy() if self._dist_on else None,
+            self._u_buf.copy(),
+            _OSQP_STATUS.get(sv, Status.NUMERICAL_ERROR),
+            Fallback.NONE,
+            self.X.copy(),
+            self.U.copy(),
+            iters,
+            1,
+            Timing(prep_s, fb_s, prep_s + fb_s),
+            StabilityInfo(on, feasible, active, softened, projected, v, vdl + au - b, vdl),
+            t,
+            self._dist.copy() if self._dist_on else None,
         )
 
     def _fused_outcome(

@@ -85,7 +85,7 @@ class ShootingController:
         self._a_hat_l1 = 0.0
         self._a_hat_l = [0.0, 0.0, 0.0, 0.0]
         self._u0_hat_l = [0.0, 0.0, 0.0, 0.0]
-        self._cache_len = 256
+        self._cache_len = 1024  # (a refill samples the reference anew: 0.1-0.7 ms, in prepare)
         self._q_u = np.zeros((self._cache_len + n_ + 1, NU))  # input part of q per cache row
         # dead-time compensation: problems are posed at t + shift_s (rti_nmpc.deadtime)
         self.dead_time = DeadTime(vehicle, resolve_delays(cfg.dead_time, vehicle), cfg.dt_s, n_)

@@ -13,6 +13,7 @@ without it) and a projection of a command onto the stability row
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -33,13 +34,17 @@ def step_tiny_controllers() -> None:
     Python interface (the path taken where it does not)."""
     _step_tiny(capi=True)
     _step_tiny(capi=False)
+    # the dead-time prediction and the disturbance estimators' kernels (the bridge's
+    # controllers on a real autopilot use them)
+    _step_tiny(True, dead_time=0.2, disturbance="model", disturbance_lead_s=0.5)
+    _step_tiny(True, disturbance="velocity", disturbance_window_s=0.3)
 
 
-def _step_tiny(capi: bool) -> None:
+def _step_tiny(capi: bool, **settings: Any) -> None:
     ctrl = RtiController(
         Vehicle.m100(),
         Reference(Circle.paper(), math.pi / 20),
-        NmpcConfig(horizon=_HORIZON, kernels="numba"),
+        NmpcConfig(horizon=_HORIZON, kernels="numba", **settings),
     )
     ctrl.qp.use_capi = ctrl.qp.use_capi and capi  # (before OSQP's set-up, in initialize)
     dt = ctrl.config.dt_s

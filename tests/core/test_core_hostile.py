@@ -68,10 +68,11 @@ def fly(ctrl, x: np.ndarray, k0: int, steps: int) -> tuple[np.ndarray, list]:
 
 
 def solved(res) -> bool:
-    """The step's command is the controller's own solution (no fallback)."""
+    """The step's command is the controller's own solution (no fallback): solved, or cut short
+    by the iteration cap and applied (``NmpcConfig.inexact_prim_res``)."""
     if res.status is Status.LBSC:
         return res.fallback is Fallback.NONE
-    return res.status.ok and res.fallback is Fallback.NONE
+    return (res.status.ok or res.status.capped) and res.fallback is Fallback.NONE
 
 
 def rejected(res) -> bool:

@@ -50,7 +50,7 @@ REF = Reference(Circle.paper(), math.pi / 20)
 INF = 1e30  # OSQP_INFTY
 #: the closed loops run without OSQP's wall-clock cap (20 ms by default): on a loaded machine
 #: the cap could stop a solve of one run early and not the same solve of the other
-NO_TIME_LIMIT = OsqpSettings(time_limit_s=0.0)
+NO_TIME_LIMIT = OsqpSettings(time_limit_s=0.0, max_iter=400)
 #: settings for CSolver vs osqp.OSQP (keyword arguments as for ``osqp.OSQP.setup``)
 SETTINGS: list[dict[str, Any]] = [
     {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 4000, "time_limit": 1e10},
@@ -334,6 +334,7 @@ def make_controller(mode: str, vehicle: Vehicle = VEH, **config: Any) -> RtiCont
     """The RTI controller with OSQP's C API (``"capi"``, the default with numba), with it off
     (``"extension"``: the compiled kernels and the osqp extension object) or with the numpy
     kernels (``"numpy"``)."""
+    config.setdefault("inexact_prim_res", 0.0)
     cfg = NmpcConfig(kernels="numpy" if mode == "numpy" else "numba", osqp=NO_TIME_LIMIT, **config)
     ctrl = RtiController(vehicle, REF, cfg)
     if mode == "extension":
@@ -532,6 +533,7 @@ def test_every_preparation_puts_rho_back(mode: str, row: bool) -> None:
     iterations: list[int] = []
     x = np.zeros(8)
     ctrl.initialize(x, 0.0)
+    ctrl._cold_start_qp()  # (initialize solved the first QP, the start-up's hardest: undo)
     for i in range(121):
         t = 0.1 * i
         if i:

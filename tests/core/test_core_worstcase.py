@@ -1,0 +1,91 @@
+"""The bounded worst case of the paper's NMPC (issue 13): the saturated start-up of the circle.
+
+The circle starts with the vehicle at rest at the origin and the reference moving off at
+0.5 m/s: every input saturates, and the stability row (1d) becomes active at vertices of the
+input box, where ADMM needs many iterations. The step's budget is OSQP's iteration cap; a solve
+it cuts short is applied when its primal residual is within ``inexact_prim_res`` (clipped to
+the box and projected onto (1d) like every applied input). The first QP, cold, was the worst at
+long horizons: :meth:`RtiController.initialize` solves it outside the loop.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from rti_nmpc import NmpcConfig, OsqpSettings, Reference, RtiController, Status, Vehicle
+from rti_nmpc.config import Kernels
+from rti_nmpc.kernels import HAVE_NUMBA
+from rti_nmpc.model import rk4_step
+from rti_nmpc.paths import Circle
+from rti_nmpc.result import StepResult
+
+VEH = Vehicle.m100()
+REF = Reference(Circle.paper(), math.pi / 20)
+KERNELS: list[Kernels] = ["numpy", "numba"] if HAVE_NUMBA else ["numpy"]
+
+
+def start_up(cfg: NmpcConfig, steps: int) -> list[StepResult]:
+    """The circle from rest: ``steps`` samples on the nominal model, after ``initialize``."""
+    ctrl = RtiController(VEH, REF, cfg)
+    x = np.zeros(8)
+    ctrl.initialize(x, 0.0)
+    out = []
+    for k in range(steps):
+        res = ctrl.feedback(x, 0.1 * k)
+        out.append(res)
+        x = rk4_step(VEH, x, res.u0, 0.1, 10)
+        ctrl.prepare(0.1 * (k + 1))
+    return out
+
+
+@pytest.mark.parametrize("kernels", KERNELS)
+def test_initialize_solves_the_first_qp(kernels: Kernels) -> None:
+    """The first feedback starts from the first QP's solution: cold, it took 192 ADMM
+    iterations at N = 20 (with the row and without), the start-up's worst step."""
+    for row in (True, False):
+        cfg = NmpcConfig(horizon=20, stability_constraint=row, kernels=kernels)
+        first = start_up(cfg, 1)[0]
+        assert first.status is Status.SOLVED and not first.used_fallback
+        assert first.qp_iterations <= 10
+        # a preparation for the same time first restarts from the rollout and that solution's
+        # duals (N = 20: 33-39 iterations)
+        ctrl = RtiController(VEH, REF, cfg)
+        ctrl.initialize(np.zeros(8), 0.0)
+        ctrl.prepare(0.0)
+        res = ctrl.feedback(np.zeros(8), 0.0)
+        assert res.status is Status.SOLVED and res.qp_iterations <= 60
+
+
+@pytest.mark.parametrize("kernels", KERNELS)
+def test_start_up_within_the_budget_without_fallback(kernels: Kernels) -> None:
+    """The paper's NMPC (row on), N = 7: no step runs past the default cap of 100 iterations
+    (before: 400, with a fallback or a solve inaccurate at 400) and none falls back; the
+    applied inputs respect the box and (1d)."""
+    cfg = NmpcConfig(kernels=kernels)
+    assert cfg.osqp.max_iter == 100 and cfg.inexact_prim_res == 0.1
+    results = start_up(cfg, 40)
+    assert max(r.qp_iterations for r in results) <= cfg.osqp.max_iter
+    assert not any(r.used_fallback for r in results)
+    for r in results:
+        assert np.all(np.abs(r.u0) <= cfg.u_max)
+        s = r.stability
+        if s.feasible:
+            assert s.vdot <= s.vdot_lbsc + 1e-9 * (1.0 + abs(s.vdot_lbsc))
+
+
+@pytest.mark.parametrize("kernels", KERNELS)
+def test_capped_start_up_steps_are_applied_and_safe(kernels: Kernels) -> None:
+    """A tighter cap (60 iterations) cuts more start-up solves short: they are applied
+    (status ``max_iter_reached``, no fallback), inside the box and on (1d); with
+    ``inexact_prim_res = 0`` the same steps fall back."""
+    osqp = OsqpSettings(max_iter=60)
+    applied = start_up(NmpcConfig(osqp=osqp, kernels=kernels), 12)
+    capped = [r for r in applied if r.status is Status.MAX_ITER_REACHED]
+    assert capped and not any(r.used_fallback for r in capped)
+    for r in capped:
+        assert np.all(np.abs(r.u0) <= 1.0) and r.u_pred is not None
+        s = r.stability
+        assert not s.feasible or s.vdot <= s.vdot_lbsc + 1e-9 * (1.0 + abs(s.vdot_lbsc))
+    strict = start_up(NmpcConfig(osqp=osqp, inexact_prim_res=0.0, kernels=kernels), 12)
+    assert any(r.used_fallback for r in strict)
