@@ -72,9 +72,13 @@ class OsqpSettings:
     iterations, the step's deterministic budget. 100: on the circle from rest the 2-3 hardest
     QPs of the saturated start-up (the stability row active at a vertex of the input box) take
     117-400 iterations to converge, every other one under 100; one iteration costs about
-    2.4 / 7.4 / 19 us at N = 7 / 20 / 50 (60 keep the step under 1.5 ms at N = 50, at the
-    price of more capped solves). A solve the cap cuts short is applied when its primal
-    residual is within ``NmpcConfig.inexact_prim_res``. ``check_termination`` is the interval
+    2.4 / 7.4 / 19 us at N = 7 / 20 / 50, about 0.4 us per stage. ``stage_iterations``
+    bounds the same budget as work: the cap is ``min(max_iter, stage_iterations // N)``
+    (2000: 100 up to N = 20, 66 at N = 30, 40 at N = 50, which keeps the step's worst case
+    near 1.1 ms there, where 100 capped iterations took 2-3 ms; the applied iterates cost no
+    tracking: 8988.8 against 9028.3 on the circle at N = 50; 0: the cap is ``max_iter``
+    alone). A solve the cap cuts short is applied when its primal residual is
+    within ``NmpcConfig.inexact_prim_res``. ``check_termination`` is the interval
     (in iterations) of the convergence check. ``scaling`` is the number of Ruiz equilibration
     passes of our own fixed scaling, computed once at setup (OSQP's own scaling is off: it would be
     recomputed at every matrix update). ``check_dualgap`` adds OSQP 1.x's duality-gap test
@@ -96,6 +100,14 @@ class OsqpSettings:
     polishing: bool = False
     scaling: int = 10
     check_dualgap: bool = False
+    stage_iterations: int = 2000
+
+    def iteration_cap(self, horizon: int) -> int:
+        """OSQP's iteration cap for a QP of ``horizon`` stages: ``max_iter``, and at most
+        ``stage_iterations // horizon`` (at least 1) when ``stage_iterations`` is set."""
+        if self.stage_iterations <= 0:
+            return self.max_iter
+        return max(1, min(self.max_iter, self.stage_iterations // max(1, horizon)))
 
     def __post_init__(self) -> None:
         for name in ("eps_abs", "eps_rel"):
@@ -105,7 +117,9 @@ class OsqpSettings:
         _positive("osqp.sigma", self.sigma)
         if not (0.0 < self.alpha < 2.0):
             raise ConfigError("osqp.alpha", self.alpha, "the relaxation must lie in (0, 2)")
-        for name in ("max_iter", "check_termination", "scaling", "adaptive_rho_interval"):
+        for name in (
+            "max_iter", "check_termination", "scaling", "adaptive_rho_interval", "stage_iterations"
+        ):  # fmt: skip
             v = getattr(self, name)
             if (
                 isinstance(v, bool)
@@ -160,7 +174,7 @@ WEIGHT_PROFILES: dict[str, dict[str, Any]] = {
         # the saturated start (the vehicle far from the path, the row active) can need more
         # ADMM iterations than the default budget; the time limit still bounds a solve (50 ms, half
         # the sample: on a loaded flight computer 20 ms cut solves short)
-        "osqp": OsqpSettings(max_iter=4000, time_limit_s=0.05),
+        "osqp": OsqpSettings(max_iter=4000, time_limit_s=0.05, stage_iterations=0),
         # ... and when even that is cut short by the time limit, a nearly feasible iterate
         # (primal residual <= 1e-2, about 10x that of a solved QP) is applied, not the fallback
         "inexact_prim_res": 1e-2,

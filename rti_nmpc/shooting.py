@@ -9,6 +9,7 @@ QP is written in absolute variables with the dynamics linearized along it:
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -185,8 +186,11 @@ class ShootingController:
 
     # -- hooks ------------------------------------------------------------------------------
     def _qp_settings(self) -> OsqpSettings:
-        """OSQP's settings for this controller's QP (a subclass may adjust them)."""
-        return self.config.osqp
+        """OSQP's settings for this QP: the configured ones with this horizon's iteration cap
+        (:meth:`~rti_nmpc.config.OsqpSettings.iteration_cap`; a subclass may adjust them)."""
+        o = self.config.osqp
+        cap = o.iteration_cap(self.config.horizon)
+        return o if cap == o.max_iter else replace(o, max_iter=cap)
 
     # -- guess management --------------------------------------------------------------------
     def reset(self) -> None:

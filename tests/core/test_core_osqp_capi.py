@@ -50,7 +50,7 @@ REF = Reference(Circle.paper(), math.pi / 20)
 INF = 1e30  # OSQP_INFTY
 #: the closed loops run without OSQP's wall-clock cap (20 ms by default): on a loaded machine
 #: the cap could stop a solve of one run early and not the same solve of the other
-NO_TIME_LIMIT = OsqpSettings(time_limit_s=0.0, max_iter=400)
+NO_TIME_LIMIT = OsqpSettings(time_limit_s=0.0, max_iter=400, stage_iterations=0)
 #: settings for CSolver vs osqp.OSQP (keyword arguments as for ``osqp.OSQP.setup``)
 SETTINGS: list[dict[str, Any]] = [
     {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 4000, "time_limit": 1e10},

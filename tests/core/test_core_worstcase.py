@@ -89,3 +89,20 @@ def test_capped_start_up_steps_are_applied_and_safe(kernels: Kernels) -> None:
         assert not s.feasible or s.vdot <= s.vdot_lbsc + 1e-9 * (1.0 + abs(s.vdot_lbsc))
     strict = start_up(NmpcConfig(osqp=osqp, inexact_prim_res=0.0, kernels=kernels), 12)
     assert any(r.used_fallback for r in strict)
+
+
+def test_the_iteration_budget_is_work_bounded_at_long_horizons() -> None:
+    """The cap is ``min(max_iter, stage_iterations // N)``: an ADMM iteration costs about 0.4 us
+    per stage, so a fixed cap of 100 let one step at N = 50 take 2-3 ms."""
+    from rti_nmpc.config import WEIGHT_PROFILES, ConfigError
+
+    o = OsqpSettings()
+    assert [o.iteration_cap(n) for n in (7, 20, 30, 50, 5000)] == [100, 100, 66, 40, 1]
+    assert OsqpSettings(stage_iterations=0).iteration_cap(50) == 100
+    assert RtiController(VEH, REF, NmpcConfig(horizon=50)).qp.settings.max_iter == 40
+    assert RtiController(VEH, REF, NmpcConfig(horizon=7)).qp.settings.max_iter == 100
+    flight = WEIGHT_PROFILES["autopilot"]["osqp"]  # the flights' own budget is unchanged
+    assert flight.iteration_cap(50) == flight.max_iter == 4000
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ConfigError, match="stage_iterations"):
+            OsqpSettings(stage_iterations=bad)  # type: ignore[arg-type]
