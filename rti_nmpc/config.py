@@ -69,15 +69,17 @@ class OsqpSettings:
     """OSQP settings used by the controllers (deterministic, bounded).
 
     ``time_limit_s`` caps one QP solve (0 disables the cap); ``max_iter`` caps ADMM
-    iterations, the step's deterministic budget. 100: on the circle from rest the 2-3 hardest
-    QPs of the saturated start-up (the stability row active at a vertex of the input box) take
-    117-400 iterations to converge, every other one under 100; one iteration costs about
+    iterations, the step's deterministic budget (a cold solve, with no duals yet, may take
+    ``rti_nmpc.rti.COLD_CAP_FACTOR`` = 4 times it). 60: on the circle from rest the 3-4
+    hardest QPs of the saturated start-up (the stability row active at a vertex of the input
+    box) take 72-400 iterations to converge, every other one under 60; one iteration costs about
     2.4 / 7.4 / 19 us at N = 7 / 20 / 50, about 0.4 us per stage. ``stage_iterations``
     bounds the same budget as work: the cap is ``min(max_iter, stage_iterations // N)``
-    (2000: 100 up to N = 20, 66 at N = 30, 40 at N = 50, which keeps the step's worst case
-    near 1.1 ms there, where 100 capped iterations took 2-3 ms; the applied iterates cost no
-    tracking: 8988.8 against 9028.3 on the circle at N = 50; 0: the cap is ``max_iter``
-    alone). A solve the cap cuts short is applied when its primal residual is
+    (2000: 60 up to N = 33, 40 at N = 50, which keeps the step's worst case near 1.1 ms
+    there, where 100 capped iterations took 2-3 ms; 0: the cap is ``max_iter`` alone). On the
+    circle with the row the applied capped iterates change the tracking cost by +0.65 % at
+    N = 7 (8970.6 against 8912.7 with a cap of 100) and -0.44 % at N = 50. A solve the cap
+    cuts short is applied when its primal residual is
     within ``NmpcConfig.inexact_prim_res``. ``check_termination`` is the interval
     (in iterations) of the convergence check. ``scaling`` is the number of Ruiz equilibration
     passes of our own fixed scaling, computed once at setup (OSQP's own scaling is off: it would be
@@ -89,7 +91,7 @@ class OsqpSettings:
 
     eps_abs: float = 1e-5
     eps_rel: float = 2.5e-5
-    max_iter: int = 100
+    max_iter: int = 60
     time_limit_s: float = 0.02
     rho: float = 0.1
     sigma: float = 1e-6

@@ -171,6 +171,7 @@ _SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
     ),
     "osqp_warm_start": (_I, [ctypes.c_void_p, _P_F, _P_F]),
     "osqp_update_rho": (_I, [ctypes.c_void_p, _F]),
+    "osqp_update_settings": (_I, [ctypes.c_void_p, ctypes.POINTER(_Settings)]),
 }
 
 
@@ -343,6 +344,7 @@ class CSolver:
         )  # fmt: skip
         del keep_p, keep_a
         _check(int(rc), "setup")
+        self._st, self._names = st, names  # (kept for update_settings)
         self.address = int(ctypes.cast(solver, ctypes.c_void_p).value or 0)
         self.n, self.m = n, m
         # OSQP's memory lives as long as the solver and every view of it (no cycle: the views
@@ -407,6 +409,16 @@ class CSolver:
     def solve(self) -> None:
         """``osqp_solve`` (the outcome is in :attr:`info` and :attr:`solution`)."""
         self._lib.osqp_solve(self.address)
+
+    def update_settings(self, **settings: Any) -> None:
+        """``osqp_update_settings`` with these fields changed (those OSQP allows after its
+        set-up, e.g. ``max_iter``, the tolerances, ``time_limit``; rho: :meth:`update_rho`)."""
+        for k, v in settings.items():
+            if k not in self._names:
+                raise CApiError(f"unknown OSQP setting {k!r}")
+            setattr(self._st, k, type(getattr(self._st, k))(v))
+        rc = self._lib.osqp_update_settings(self.address, ctypes.byref(self._st))
+        _check(int(rc), "update_settings")
 
     def update_rho(self, rho: float) -> None:
         """``osqp_update_rho`` (refactorizes)."""

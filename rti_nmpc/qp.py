@@ -17,7 +17,9 @@ lazily at the first solve (so its scaling sees representative values).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -319,6 +321,27 @@ class ShootingQp:
                 self._raw.update_rho(self.settings.rho)
         elif self._solver is not None:
             self._solver.update_settings(rho=self.settings.rho)
+
+    @contextmanager
+    def raised_cap(self, factor: int) -> Iterator[None]:
+        """Within the block OSQP's iteration cap is ``factor`` times the configured one (for
+        the recovery paths' cold solves, whose QP may start far from its solution); put back
+        afterwards, also on an error."""
+        settings = self.settings
+        cap = settings.max_iter
+        if factor <= 1:
+            yield
+            return
+        if self._solver is None:  # (set up inside the block: with the raised cap)
+            self.settings = replace(settings, max_iter=cap * factor)
+        else:
+            self._solver.update_settings(max_iter=cap * factor)
+        try:
+            yield
+        finally:
+            self.settings = settings
+            if self._solver is not None:
+                self._solver.update_settings(max_iter=cap)
 
     def push_matrices(self) -> None:
         """Send changed ``P``/``A`` values to OSQP now (this refactorizes the KKT system).

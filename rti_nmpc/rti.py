@@ -44,6 +44,9 @@ Array = NDArray[np.float64]
 #: which pack of the kernel frame is the reference cache (rebuilt when the cache is refilled)
 _FRAME_REFERENCE = 3
 _STATE_SHAPE = (8,)
+#: a cold solve (after a jump, a rejected measurement, a failed warm solve) may take this
+#: many times OSQP's iteration cap: it starts far from the solution, and is rare
+COLD_CAP_FACTOR = 4
 
 #: what :func:`rti_nmpc.rti_kernels.feedback_kernel` returns: ``(b, V, vdot_lbsc, feasible,
 #: softened, fallback, |a|_1)`` of the stability row at the measurement
@@ -457,7 +460,8 @@ class RtiController(ShootingController):
         self._fill(self._ref)
         self.qp.push_all()
         self._cold_start_qp()
-        out = self._solve_at(xa, self._ref)
+        with self.qp.raised_cap(COLD_CAP_FACTOR):  # (a recovery, not the hot path)
+            out = self._solve_at(xa, self._ref)
         n_solves = 2 if iters else 1
         iters += out_iterations(out)
         return self._finish(xa, tt, self._ref, out, prep_s, t_start, iters, n_solves)
@@ -561,7 +565,8 @@ class RtiController(ShootingController):
                 self._cold_start_qp()
         self._prepared_t = None
         warm = self.y is not None
-        out = self._solve_at(xa, self._ref)
+        with self.qp.raised_cap(1 if warm else COLD_CAP_FACTOR):  # (cold: no duals yet)
+            out = self._solve_at(xa, self._ref)
         if warm and retry_cold(out):  # a warm solve failed: once more, cold
             return self._solve_cold(xa, tt, prep_s, t_start, max(1, out_iterations(out)))
         return self._finish(xa, tt, self._ref, out, prep_s, t_start, out_iterations(out), 1)

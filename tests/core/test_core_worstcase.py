@@ -59,11 +59,11 @@ def test_initialize_solves_the_first_qp(kernels: Kernels) -> None:
 
 @pytest.mark.parametrize("kernels", KERNELS)
 def test_start_up_within_the_budget_without_fallback(kernels: Kernels) -> None:
-    """The paper's NMPC (row on), N = 7: no step runs past the default cap of 100 iterations
+    """The paper's NMPC (row on), N = 7: no step runs past the default cap of 60 iterations
     (before: 400, with a fallback or a solve inaccurate at 400) and none falls back; the
     applied inputs respect the box and (1d)."""
     cfg = NmpcConfig(kernels=kernels)
-    assert cfg.osqp.max_iter == 100 and cfg.inexact_prim_res == 0.1
+    assert cfg.osqp.max_iter == 60 and cfg.inexact_prim_res == 0.1
     results = start_up(cfg, 40)
     assert max(r.qp_iterations for r in results) <= cfg.osqp.max_iter
     assert not any(r.used_fallback for r in results)
@@ -76,10 +76,10 @@ def test_start_up_within_the_budget_without_fallback(kernels: Kernels) -> None:
 
 @pytest.mark.parametrize("kernels", KERNELS)
 def test_capped_start_up_steps_are_applied_and_safe(kernels: Kernels) -> None:
-    """A tighter cap (60 iterations) cuts more start-up solves short: they are applied
+    """A tighter cap (40 iterations) cuts more start-up solves short: they are applied
     (status ``max_iter_reached``, no fallback), inside the box and on (1d); with
     ``inexact_prim_res = 0`` the same steps fall back."""
-    osqp = OsqpSettings(max_iter=60)
+    osqp = OsqpSettings(max_iter=40)
     applied = start_up(NmpcConfig(osqp=osqp, kernels=kernels), 12)
     capped = [r for r in applied if r.status is Status.MAX_ITER_REACHED]
     assert capped and not any(r.used_fallback for r in capped)
@@ -93,16 +93,36 @@ def test_capped_start_up_steps_are_applied_and_safe(kernels: Kernels) -> None:
 
 def test_the_iteration_budget_is_work_bounded_at_long_horizons() -> None:
     """The cap is ``min(max_iter, stage_iterations // N)``: an ADMM iteration costs about 0.4 us
-    per stage, so a fixed cap of 100 let one step at N = 50 take 2-3 ms."""
+    per stage, so a fixed cap of 100 let one step at N = 50 take 2-3 ms (60: 1.3-1.6 ms)."""
     from rti_nmpc.config import WEIGHT_PROFILES, ConfigError
 
     o = OsqpSettings()
-    assert [o.iteration_cap(n) for n in (7, 20, 30, 50, 5000)] == [100, 100, 66, 40, 1]
-    assert OsqpSettings(stage_iterations=0).iteration_cap(50) == 100
+    assert [o.iteration_cap(n) for n in (7, 20, 30, 40, 50, 5000)] == [60, 60, 60, 50, 40, 1]
+    assert OsqpSettings(stage_iterations=0).iteration_cap(50) == 60
     assert RtiController(VEH, REF, NmpcConfig(horizon=50)).qp.settings.max_iter == 40
-    assert RtiController(VEH, REF, NmpcConfig(horizon=7)).qp.settings.max_iter == 100
+    assert RtiController(VEH, REF, NmpcConfig(horizon=7)).qp.settings.max_iter == 60
     flight = WEIGHT_PROFILES["autopilot"]["osqp"]  # the flights' own budget is unchanged
     assert flight.iteration_cap(50) == flight.max_iter == 4000
     for bad in (-1, 1.5, True):
         with pytest.raises(ConfigError, match="stage_iterations"):
             OsqpSettings(stage_iterations=bad)  # type: ignore[arg-type]
+
+
+def test_a_cold_solve_may_take_four_times_the_cap_and_the_cap_comes_back() -> None:
+    """A solve with no duals yet (the first, or after a reset or a fallback) starts far from
+    its solution: it may take COLD_CAP_FACTOR times the cap; the warm steps keep the cap."""
+    from rti_nmpc.rti import COLD_CAP_FACTOR
+
+    x = np.array([30.0, -20.0, 10.0, 2.0, 1.0, 0.0, 0.5, 0.3])  # far from the path
+    ctrl = RtiController(VEH, REF, NmpcConfig())
+    cap = ctrl.qp.settings.max_iter
+    res = ctrl.step(x, 1.0)  # (uninitialized: a cold solve, OSQP set up inside it)
+    assert res.status.ok and cap < res.qp_iterations <= COLD_CAP_FACTOR * cap
+    assert ctrl.qp.settings.max_iter == cap
+    raw = getattr(ctrl.qp._solver, "_st", None)  # (the C API's settings, when it is used)
+    if raw is not None:
+        assert raw.max_iter == cap
+    for k in range(1, 4):  # warm steps: within the cap
+        x = rk4_step(VEH, x, res.u0, 0.1, 5)
+        res = ctrl.step(x, 1.0 + 0.1 * k)
+        assert res.qp_iterations <= cap
