@@ -41,7 +41,7 @@ from .rti_kernels import _feedback, _post, _prepare, far_from, within_bounds
 
 #: :func:`source_digest` of :mod:`rti_nmpc.rti_kernels` these kernels were written for (a test
 #: compares; change it with that file: that edits this one, so numba recompiles these kernels)
-RTI_KERNELS_DIGEST = "6c30681518e6d2de"
+RTI_KERNELS_DIGEST = "62fe37ae17a292b7"
 
 
 def source_digest() -> str:

@@ -19,7 +19,7 @@ structured arguments as the typed packs of :mod:`rti_nmpc.packs`, passed as plai
 (:func:`as_kernel_arg`); small kernels called from kernels are inlined (:func:`jit_helper`).
 
 Compilation happens once per machine: the first controller built compiles every kernel
-(8-15 s) and numba caches the machine code. Before it does, :func:`warm_up` logs
+(15-20 s) and numba caches the machine code. Before it does, :func:`warm_up` logs
 :data:`COMPILE_MESSAGE` once at INFO on the ``rti_nmpc.kernels`` logger (the core prints
 nothing itself; the ``rti-nmpc`` CLI shows it on stderr). Where the cache lives (numba's own
 order): ``$NUMBA_CACHE_DIR`` if set and writable, else ``__pycache__`` next to this file, else,
@@ -51,7 +51,7 @@ except Exception as exc:  # pragma: no cover - not installed, or a broken llvmli
 log = logging.getLogger(__name__)
 
 #: what :func:`warm_up` logs (INFO, ``rti_nmpc.kernels``) before compiling the kernels
-COMPILE_MESSAGE = "compiling the controller kernels, first run only (about 10 s; cached after)"
+COMPILE_MESSAGE = "compiling the controller kernels, first run only (about 15 s; cached after)"
 
 #: every compiled kernel of the core that Python calls (numba dispatchers), for
 #: :func:`cache_is_cold`
@@ -59,6 +59,9 @@ KERNELS: list[Any] = []
 #: the kernels inlined into their compiled callers (:func:`jit_helper`: no cache entry of
 #: their own)
 HELPERS: list[Any] = []
+#: the kernels of the path taken only where OSQP's C API cannot be called from compiled code
+#: (:func:`jit_without_capi`): compiled by :func:`warm_up` there only
+WITHOUT_CAPI: list[Any] = []
 
 
 def _fallback_cache_dir() -> str:
@@ -70,7 +73,7 @@ def _fallback_cache_dir() -> str:
     return os.path.join(tempfile.gettempdir(), f"rti-nmpc-numba-{user}")
 
 
-def _jit(fn: Any, **options: Any) -> Any:
+def _jit(fn: Any, without_capi: bool = False, **options: Any) -> Any:
     if not HAVE_NUMBA:
         return fn
     try:
@@ -81,8 +84,18 @@ def _jit(fn: Any, **options: Any) -> Any:
             kernel = numba.njit(cache=True, nogil=True, **options)(fn)
         except RuntimeError:  # not even the temp dir is writable: compile in every process
             kernel = numba.njit(nogil=True, **options)(fn)
-    (HELPERS if options.get("inline") == "always" else KERNELS).append(kernel)
+    if without_capi:
+        WITHOUT_CAPI.append(kernel)
+    else:
+        (HELPERS if options.get("inline") == "always" else KERNELS).append(kernel)
     return kernel
+
+
+def jit_without_capi(fn: Any) -> Any:
+    """Decorator for a kernel of the path taken where the phases cannot call OSQP's C API
+    (:mod:`rti_nmpc.capi_kernels`): compiled like :func:`jit_kernel`, but warmed up (and
+    checked by :func:`cache_is_cold`) only where that path is the one taken."""
+    return _jit(fn, without_capi=True)
 
 
 def jit_helper(fn: Any) -> Any:
@@ -102,11 +115,12 @@ def cache_dirs() -> list[str]:
     return out
 
 
-def cache_is_cold() -> bool:
+def cache_is_cold(capi: bool = True) -> bool:
     """True when some kernel has no valid cache entry yet (it will be compiled, not loaded:
-    no index, or one written for another version of the source). Reads numba's cache index;
-    where that cannot be read (not cached, another numba layout), assumes cold."""
-    for k in KERNELS:
+    no index, or one written for another version of the source); the kernels of the path
+    without OSQP's C API count only when ``not capi``. Reads numba's cache index; where that
+    cannot be read (not cached, another numba layout), assumes cold."""
+    for k in KERNELS if capi else [*KERNELS, *WITHOUT_CAPI]:
         try:
             if not k._cache._cache_file._load_index():  # {} when missing or stale
                 return True
@@ -134,13 +148,14 @@ def announce_fallback(which: str, why: str) -> None:
     log.warning(FALLBACK_MESSAGES[which].format(why=why))
 
 
-def announce_compile() -> None:
-    """Log :data:`COMPILE_MESSAGE` (once per process) if the kernels are about to compile."""
+def announce_compile(capi: bool = True) -> None:
+    """Log :data:`COMPILE_MESSAGE` (once per process) if the kernels are about to compile
+    (``capi``: the phases call OSQP's C API, see :func:`cache_is_cold`)."""
     global _ANNOUNCED
     if not HAVE_NUMBA or _ANNOUNCED:
         return
     _ANNOUNCED = True
-    if cache_is_cold():
+    if cache_is_cold(capi):
         log.info(COMPILE_MESSAGE)
 
 
@@ -168,11 +183,13 @@ def warm_up() -> None:
     global _WARM
     if not HAVE_NUMBA or _WARM:
         return
-    announce_compile()
     _WARM = True  # (the tiny controller's own construction calls warm_up: it returns here)
     try:
         # imported here: the controllers import this module (a module-level import would cycle)
+        from .capi_kernels import CAPI
         from .warmup import step_tiny_controllers
+
+        announce_compile(CAPI)
 
         step_tiny_controllers()
     except BaseException:

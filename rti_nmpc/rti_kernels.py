@@ -45,7 +45,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from .kernels import jit_helper, jit_kernel
+from .kernels import jit_helper, jit_kernel, jit_without_capi
 from .packs import (
     Guess,
     Linearization,
@@ -554,7 +554,7 @@ def _workspace(ws):
     )
 
 
-@jit_kernel
+@jit_without_capi
 def prepare_kernel(lin, p, ws, ref, g, r, y, k0, do_shift, has_y):
     """:func:`_prepare` for the packs as plain tuples (``Linearization``, ``ProblemParams``,
     ``QpWorkspace``, ``ReferenceCache``, ``Guess``, ``RowState``)."""
@@ -572,7 +572,7 @@ def prepare_kernel(lin, p, ws, ref, g, r, y, k0, do_shift, has_y):
     )
 
 
-@jit_kernel
+@jit_without_capi
 def feedback_kernel(p, bd, ref, r, x, psi_guess, k0, yaw_branch, row_scale, row_l1):
     """:func:`_feedback` for the packs as plain tuples (``ProblemParams``, ``QpBounds``,
     ``ReferenceCache``, ``RowState``)."""
@@ -590,7 +590,7 @@ def feedback_kernel(p, bd, ref, r, x, psi_guess, k0, yaw_branch, row_scale, row_
     )
 
 
-@jit_kernel
+@jit_without_capi
 def post_kernel(sc, g, r, zs, ys, b, u_max, project):
     """:func:`_post` for the packs as plain tuples (``QpScaling``, ``Guess``, ``RowState``)."""
     return _post(QpScaling(*sc), Guess(*g), RowState(*r), zs, ys, b, u_max, project)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from . import capi_kernels
 from .config import NmpcConfig
 from .paths import Circle
 from .reference import Reference
@@ -31,9 +32,10 @@ _STEPS = 3
 def step_tiny_controllers() -> None:
     """Build RTI controllers of horizon 2 and step them through the loop's compiled paths:
     with OSQP's C API called from the phase kernels where that works, and through the osqp
-    Python interface (the path taken where it does not)."""
+    Python interface (the path taken where it does not: only there)."""
     _step_tiny(capi=True)
-    _step_tiny(capi=False)
+    if not capi_kernels.CAPI:  # (the path without the C API: compiled only where it is taken)
+        _step_tiny(capi=False)
     # the dead-time prediction and the disturbance estimators' kernels (the bridge's
     # controllers on a real autopilot use them)
     _step_tiny(True, dead_time=0.2, disturbance="model", disturbance_lead_s=0.5)

@@ -25,7 +25,7 @@ def cold(monkeypatch: pytest.MonkeyPatch) -> None:
     """As on a first run: not yet announced, not yet warmed up, the cache empty."""
     monkeypatch.setattr(kernels, "_ANNOUNCED", False)
     monkeypatch.setattr(kernels, "_WARM", False)
-    monkeypatch.setattr(kernels, "cache_is_cold", lambda: True)
+    monkeypatch.setattr(kernels, "cache_is_cold", lambda capi=True: True)
 
 
 @needs_numba
@@ -47,7 +47,7 @@ def test_a_warm_cache_is_not_announced(
     monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     monkeypatch.setattr(kernels, "_ANNOUNCED", False)
-    monkeypatch.setattr(kernels, "cache_is_cold", lambda: False)
+    monkeypatch.setattr(kernels, "cache_is_cold", lambda capi=True: False)
     with caplog.at_level(logging.INFO, logger="rti_nmpc.kernels"):
         kernels.announce_compile()
     assert not [r for r in caplog.records if r.name == "rti_nmpc.kernels"]

@@ -94,6 +94,10 @@ mods = {"rti_nmpc.kernels", "rti_nmpc.rti_kernels", "rti_nmpc.capi_kernels"}
 assert all(k.targetoptions.get("inline") == "always" for k in kernels.HELPERS)
 entries = [k for k in kernels.KERNELS if k.py_func.__module__ in mods]
 assert len(entries) >= 7 and len(kernels.HELPERS) >= 10, (len(entries), len(kernels.HELPERS))
+wo = sorted(k.py_func.__name__ for k in kernels.WITHOUT_CAPI)
+assert wo == ["feedback_kernel", "post_kernel", "prepare_kernel"], wo
+# (the path without OSQP's C API is compiled only where it is the one taken)
+assert not capi_kernels.CAPI or not any(k.signatures for k in kernels.WITHOUT_CAPI)
 print(json.dumps(sorted(k.py_func.__name__ for k in entries if not k.signatures)))
 """
 
