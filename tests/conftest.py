@@ -43,6 +43,17 @@ def cpu_hog() -> Callable[..., contextlib.AbstractContextManager[None]]:
     return _hog
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_kernels() -> None:
+    """Compile (or load from numba's cache) the controller kernels once per test process,
+    before its first test: on a fresh clone that takes 15-20 s (more with both cores busy),
+    which must not count against a test's own wall-clock watchdog (a loopback flight's 60 s
+    included the first controller's compilation)."""
+    from rti_nmpc import kernels
+
+    kernels.warm_up()
+
+
 settings.register_profile("ci", deadline=None, derandomize=True, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
