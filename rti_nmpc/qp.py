@@ -381,6 +381,12 @@ class ShootingQp:
         self._vectors_synced = True
 
     @property
+    def osqp_times(self) -> Array | None:
+        """OSQP's own timers of its last calls (s: setup, solve, update, polish, run) when it
+        is driven through its C API (a view into OSQP's memory), else None."""
+        return self._solver.times if self.capi is not None else None
+
+    @property
     def fused_ready(self) -> bool:
         """True once OSQP is set up with the fast path (the fused RTI phases can be used)."""
         return self._solver is not None and self._raw is not None

@@ -179,10 +179,9 @@ class RtiController(ShootingController):
         (None otherwise): the wall time of each compiled call (Python's share of a phase is
         its :class:`~rti_nmpc.result.Timing` minus that) and OSQP's own timers inside them
         (the update: the KKT refactorization; the solve: the ADMM iterations)."""
-        handle = self.qp.capi
-        if handle is None or self._frame is None:
+        times = self.qp.osqp_times
+        if times is None or self._frame is None:
             return None
-        times = self.qp._raw.times
         return PhaseSeconds(
             self._prep_kernel_s, self._fb_kernel_s, float(times[2]), float(times[1])
         )
